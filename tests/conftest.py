@@ -1,0 +1,30 @@
+"""Shared test helpers: convert the oracles' dense MDPs into torch_irl MDPs."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from oracles import DenseMDP  # noqa: E402
+
+from torch_irl import TabularMDP  # noqa: E402
+
+
+def to_tabular(m: DenseMDP, *, horizon: int | None = None, dtype=torch.float64) -> TabularMDP:
+    return TabularMDP.from_dense(
+        torch.tensor(m.P, dtype=dtype),
+        torch.tensor(m.p0, dtype=dtype),
+        discount=m.gamma,
+        horizon=horizon,
+        terminal=torch.tensor(m.terminal),
+        allowed=torch.tensor(m.allowed),
+    )
+
+
+def as_numpy(t: torch.Tensor) -> np.ndarray:
+    return t.detach().cpu().numpy()

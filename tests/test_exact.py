@@ -1,0 +1,233 @@
+"""Value iteration, policy evaluation and policy iteration against independent oracles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import as_numpy, to_tabular
+from oracles import (
+    DenseMDP,
+    brute_force_finite_optimal_values,
+    brute_force_optimal_values,
+    evaluate,
+    random_dense_mdp,
+)
+
+from torch_irl import (
+    TabularMDP,
+    policy_evaluation,
+    policy_iteration,
+    proper_policy,
+    value_iteration,
+)
+
+SMALL_CASES = [
+    dict(S=4, A=3, gamma=0.9),
+    dict(S=5, A=2, gamma=0.95, branching=2),
+    dict(S=5, A=3, gamma=0.8, n_terminal=1, disallow=0.3),
+    dict(S=4, A=3, gamma=0.5, deterministic=True, disallow=0.2),
+    dict(S=5, A=2, gamma=1.0, n_terminal=1, branching=3),
+]
+
+
+def _ssp_ok(m: DenseMDP) -> bool:
+    """γ = 1 cases need every deterministic policy proper for brute force; check it."""
+    if m.gamma < 1:
+        return True
+    from oracles import all_deterministic_policies, policy_matrix
+
+    return all(
+        np.abs(np.linalg.eigvals(policy_matrix(m, pi))).max() < 1 - 1e-9
+        for pi in all_deterministic_policies(m)
+    )
+
+
+@pytest.mark.parametrize("case", SMALL_CASES)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_vi_and_pi_equal_best_deterministic_policy(case, seed):
+    rng = np.random.default_rng(seed)
+    m = random_dense_mdp(rng, **case)
+    if not _ssp_ok(m):
+        m.P[:, :, -1] += 0.2  # make every policy proper: terminate w.p. ≥ 0.2 each step
+        m.P /= m.P.sum(-1, keepdims=True)
+    best = brute_force_optimal_values(m)
+    mdp = to_tabular(m)
+    r = torch.tensor(m.r)
+    vi = value_iteration(mdp, r, tol=1e-13, max_iters=100_000)
+    pi = policy_iteration(mdp, r, tol=1e-13)
+    assert vi.converged and pi.converged
+    np.testing.assert_allclose(as_numpy(vi.values), best, atol=1e-9)
+    np.testing.assert_allclose(as_numpy(pi.values), best, atol=1e-9)
+    # The greedy policies are optimal too: evaluate them independently.
+    np.testing.assert_allclose(evaluate(m, as_numpy(vi.policy)), best, atol=1e-8)
+    np.testing.assert_allclose(evaluate(m, as_numpy(pi.policy)), best, atol=1e-8)
+
+
+@pytest.mark.parametrize("H", [1, 3, 6])
+def test_finite_horizon_vi_and_pi_match_backward_induction(H):
+    rng = np.random.default_rng(H)
+    m = random_dense_mdp(rng, 6, 3, gamma=0.97, n_terminal=1, disallow=0.2)
+    best = brute_force_finite_optimal_values(m, H)
+    mdp = to_tabular(m, horizon=H)
+    r = torch.tensor(m.r)
+    vi = value_iteration(mdp, r)
+    pi = policy_iteration(mdp, r)
+    assert vi.values.shape == (H, 6) and vi.policy.shape == (H, 6, 3)
+    np.testing.assert_allclose(as_numpy(vi.values[0]), best, atol=1e-12)
+    np.testing.assert_allclose(as_numpy(pi.values[0]), best, atol=1e-12)
+    ev = policy_evaluation(mdp, r, vi.policy)
+    np.testing.assert_allclose(as_numpy(ev.values[0]), best, atol=1e-12)
+
+
+def test_vi_equals_pi_on_larger_random_mdps():
+    gen = torch.Generator().manual_seed(0)
+    for S, A, K, gamma in [(200, 4, 5, 0.95), (500, 5, 3, 0.9)]:
+        succ = torch.randint(S, (S, A, K), generator=gen)
+        prob = torch.rand(S, A, K, generator=gen, dtype=torch.float64)
+        prob /= prob.sum(-1, keepdim=True)
+        mdp = TabularMDP(succ, prob, torch.full((S,), 1.0 / S, dtype=torch.float64), discount=gamma)
+        r = torch.randn(S, A, generator=gen, dtype=torch.float64)
+        vi = value_iteration(mdp, r, tol=1e-12)
+        pi = policy_iteration(mdp, r, tol=1e-12)
+        pi_exact = policy_iteration(mdp, r, evaluation="exact", tol=1e-12)
+        torch.testing.assert_close(vi.values, pi.values, rtol=0, atol=1e-8)
+        torch.testing.assert_close(vi.values, pi_exact.values, rtol=0, atol=1e-8)
+
+
+def _sutton_barto_grid() -> tuple[torch.Tensor, torch.Tensor]:
+    """Sutton & Barto (2018) Example 3.5: 5×5 grid, A→A' (+10), B→B' (+5), off-grid −1."""
+    n = 5
+    moves = [(-1, 0), (1, 0), (0, 1), (0, -1)]
+    P = torch.zeros(n * n, 4, n * n, dtype=torch.float64)
+    r = torch.zeros(n * n, 4, dtype=torch.float64)
+    for row in range(n):
+        for col in range(n):
+            s = row * n + col
+            for a, (dr, dc) in enumerate(moves):
+                if (row, col) == (0, 1):
+                    P[s, a, 4 * n + 1], r[s, a] = 1.0, 10.0
+                elif (row, col) == (0, 3):
+                    P[s, a, 2 * n + 3], r[s, a] = 1.0, 5.0
+                elif 0 <= row + dr < n and 0 <= col + dc < n:
+                    P[s, a, (row + dr) * n + col + dc] = 1.0
+                else:
+                    P[s, a, s], r[s, a] = 1.0, -1.0
+    return P, r
+
+
+# Published values (Sutton & Barto 2018, Figures 3.2 and 3.5), rounded to one decimal.
+RANDOM_POLICY_VALUES = [
+    [3.3, 8.8, 4.4, 5.3, 1.5],
+    [1.5, 3.0, 2.3, 1.9, 0.5],
+    [0.1, 0.7, 0.7, 0.4, -0.4],
+    [-1.0, -0.4, -0.4, -0.6, -1.2],
+    [-1.9, -1.3, -1.2, -1.4, -2.0],
+]
+OPTIMAL_VALUES = [
+    [22.0, 24.4, 22.0, 19.4, 17.5],
+    [19.8, 22.0, 19.8, 17.8, 16.0],
+    [17.8, 19.8, 17.8, 16.0, 14.4],
+    [16.0, 17.8, 16.0, 14.4, 13.0],
+    [14.4, 16.0, 14.4, 13.0, 11.7],
+]
+
+
+@pytest.mark.parametrize("method", ["exact", "iterative"])
+def test_textbook_gridworld_example_3_5(method):
+    P, r = _sutton_barto_grid()
+    mdp = TabularMDP.from_dense(P, torch.full((25,), 1 / 25, dtype=torch.float64), discount=0.9)
+    uniform = torch.full((25, 4), 0.25, dtype=torch.float64)
+    ev = policy_evaluation(mdp, r, uniform, method=method)
+    expected = torch.tensor(RANDOM_POLICY_VALUES, dtype=torch.float64).reshape(-1)
+    torch.testing.assert_close(ev.values, expected, rtol=0, atol=0.05 + 1e-9)
+    for planner in (value_iteration, policy_iteration):
+        opt = planner(mdp, r)
+        expected = torch.tensor(OPTIMAL_VALUES, dtype=torch.float64).reshape(-1)
+        torch.testing.assert_close(opt.values, expected, rtol=0, atol=0.05 + 1e-9)
+
+
+def test_textbook_shortest_path_example_4_1():
+    """Sutton & Barto Example 4.1: 4×4 grid, two terminal corners, reward −1, γ = 1."""
+    n = 4
+    moves = [(-1, 0), (1, 0), (0, 1), (0, -1)]
+    P = torch.zeros(16, 4, 16, dtype=torch.float64)
+    for s in range(16):
+        row, col = divmod(s, n)
+        for a, (dr, dc) in enumerate(moves):
+            rr, cc = min(max(row + dr, 0), n - 1), min(max(col + dc, 0), n - 1)
+            P[s, a, rr * n + cc] = 1.0
+    terminal = torch.zeros(16, dtype=torch.bool)
+    terminal[[0, 15]] = True
+    mdp = TabularMDP.from_dense(
+        P, torch.full((16,), 1 / 16, dtype=torch.float64), discount=1.0, terminal=terminal
+    )
+    r = -torch.ones(16, dtype=torch.float64)
+    uniform = torch.full((16, 4), 0.25, dtype=torch.float64)
+    expected = torch.tensor(
+        [0, -14, -20, -22, -14, -18, -20, -20, -20, -20, -18, -14, -22, -20, -14, 0],
+        dtype=torch.float64,
+    )
+    for method in ("exact", "iterative"):
+        ev = policy_evaluation(mdp, r, uniform, method=method, tol=1e-13)
+        torch.testing.assert_close(ev.values, expected, rtol=0, atol=1e-8)
+    # Optimal: minus the Manhattan distance to the nearest terminal corner.
+    dist = torch.tensor(
+        [min(s // n + s % n, (n - 1 - s // n) + (n - 1 - s % n)) for s in range(16)],
+        dtype=torch.float64,
+    )
+    for planner in (value_iteration, policy_iteration):
+        torch.testing.assert_close(planner(mdp, r).values, -dist, rtol=0, atol=1e-12)
+
+
+def test_proper_policy_reaches_terminal_and_rejects_trapped_states():
+    P = torch.zeros(3, 2, 3, dtype=torch.float64)
+    P[0, 0, 0] = P[0, 1, 1] = 1.0  # action 1 moves 0 → 1
+    P[1, 0, 2] = P[1, 1, 1] = 1.0  # action 0 moves 1 → 2 (terminal)
+    P[2, :, 2] = 1.0
+    p0 = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+    mdp = TabularMDP.from_dense(P, p0, discount=1.0, terminal=torch.tensor([False, False, True]))
+    policy = proper_policy(mdp)
+    assert policy[0].argmax() == 1 and policy[1].argmax() == 0
+    trapped = P.clone()
+    trapped[0, 1] = 0
+    trapped[0, 1, 0] = 1.0
+    mdp = TabularMDP.from_dense(
+        trapped, p0, discount=1.0, terminal=torch.tensor([False, False, True])
+    )
+    with pytest.raises(ValueError, match="state 0 cannot reach a terminal"):
+        proper_policy(mdp)
+
+
+def test_improper_policy_evaluation_is_an_error():
+    P = torch.zeros(2, 1, 2, dtype=torch.float64)
+    P[0, 0, 0] = 1.0  # state 0 loops forever
+    P[1, 0, 1] = 1.0
+    mdp = TabularMDP.from_dense(
+        P,
+        torch.tensor([1.0, 0.0], dtype=torch.float64),
+        discount=1.0,
+        terminal=torch.tensor([False, True]),
+    )
+    with pytest.raises(ValueError, match="improper"):
+        policy_evaluation(
+            mdp, -torch.ones(2, dtype=torch.float64), torch.ones(2, 1, dtype=torch.float64)
+        )
+
+
+def test_tie_breaking_is_deterministic_and_lowest_index():
+    P = torch.zeros(2, 3, 2, dtype=torch.float64)
+    P[:, :, 0] = 1.0
+    mdp = TabularMDP.from_dense(P, torch.tensor([1.0, 0.0], dtype=torch.float64), discount=0.9)
+    r = torch.tensor([[0.0, 1.0, 1.0], [2.0, 2.0, 2.0]], dtype=torch.float64)
+    for planner in (value_iteration, policy_iteration):
+        assert planner(mdp, r).policy.argmax(-1).tolist() == [1, 0]
+
+
+def test_float32_planning_matches_float64():
+    rng = np.random.default_rng(7)
+    m = random_dense_mdp(rng, 30, 4, gamma=0.9, branching=4, n_terminal=2, disallow=0.2)
+    v64 = value_iteration(to_tabular(m), torch.tensor(m.r)).values
+    v32 = value_iteration(to_tabular(m, dtype=torch.float32), torch.tensor(m.r).float()).values
+    assert v32.dtype == torch.float32
+    torch.testing.assert_close(v32.double(), v64, rtol=1e-4, atol=1e-4)

@@ -1,0 +1,28 @@
+"""torch_irl: differentiable inverse reinforcement learning on discrete MDPs."""
+
+from torch_irl.mdp import TabularMDP
+from torch_irl.planning import (
+    PlanningResult,
+    SoftValueIteration,
+    policy_evaluation,
+    policy_iteration,
+    proper_policy,
+    soft_value_iteration,
+    state_visitation,
+    value_iteration,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "PlanningResult",
+    "SoftValueIteration",
+    "TabularMDP",
+    "__version__",
+    "policy_evaluation",
+    "policy_iteration",
+    "proper_policy",
+    "soft_value_iteration",
+    "state_visitation",
+    "value_iteration",
+]

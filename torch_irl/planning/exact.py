@@ -1,0 +1,285 @@
+"""Exact dynamic programming: value iteration, policy evaluation and policy iteration.
+
+Policy iteration follows Algorithm 1 of the drone-delivery case study (iterative policy
+evaluation, Sutton & Barto eq. 3.1, then greedy improvement, eq. 3.2, until the policy is
+stable), vectorised over states. For a finite horizon every planner is backward induction
+over t = H-1..0.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+
+from torch_irl.mdp import TabularMDP
+from torch_irl.planning.bellman import (
+    PlanningResult,
+    default_tol,
+    greedy_policy,
+    hard_values,
+    initial_values,
+    policy_matrix,
+    policy_values,
+    q_backup,
+    stopped,
+)
+
+__all__ = ["policy_evaluation", "policy_iteration", "proper_policy", "value_iteration"]
+
+#: Largest S for which ``method="auto"`` solves the linear system exactly.
+EXACT_MAX_STATES = 2048
+
+EvaluationMethod = Literal["auto", "exact", "iterative"]
+
+
+def _result(
+    mdp: TabularMDP,
+    values: torch.Tensor,
+    q: torch.Tensor,
+    policy: torch.Tensor,
+    n_iters: int,
+    converged: bool,
+) -> PlanningResult:
+    return PlanningResult(
+        values=values,
+        q_values=q,
+        policy=policy,
+        log_policy=policy.log(),
+        n_iters=n_iters,
+        converged=converged,
+    )
+
+
+@torch.no_grad()
+def value_iteration(
+    mdp: TabularMDP,
+    reward: torch.Tensor,
+    *,
+    tol: float | None = None,
+    max_iters: int = 10_000,
+    values: torch.Tensor | None = None,
+) -> PlanningResult:
+    """Optimal values and a greedy optimal policy by value iteration.
+
+    Discounted and shortest-path problems iterate V ← max_a Q(V) from ``values`` (default 0)
+    until max|ΔV| ≤ tol·max(1, max|V|); a finite horizon runs H steps of backward induction.
+
+    Args:
+        mdp: the MDP.
+        reward: (S,) or (S, A) reward.
+        tol: stopping tolerance (default 1e-10 in float64, 1e-5 in float32).
+        max_iters: most sweeps for an infinite horizon.
+        values: optional (S,) warm start for an infinite horizon.
+
+    Returns:
+        A :class:`PlanningResult` with a one-hot greedy policy (ties to the lowest action).
+
+    Raises:
+        TypeError, ValueError: for a reward or warm start of the wrong shape, dtype or values.
+    """
+    r = mdp.check_reward(reward)
+    tol = default_tol(mdp.dtype) if tol is None else tol
+    if mdp.horizon is not None:
+        v = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
+        qs = []
+        for _ in range(mdp.horizon):
+            q = q_backup(mdp, r, v)
+            v = hard_values(mdp, q)
+            qs.append(q)
+        q_all = torch.stack(qs[::-1])
+        v_all = hard_values(mdp, q_all)
+        return _result(mdp, v_all, q_all, greedy_policy(q_all, tie_tol=tol), mdp.horizon, True)
+
+    v = initial_values(mdp, values)
+    converged = False
+    n = 0
+    for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
+        v_new = hard_values(mdp, q_backup(mdp, r, v))
+        converged = stopped(v_new, v, tol)
+        v = v_new
+        if converged:
+            break
+    q = q_backup(mdp, r, v)
+    return _result(mdp, hard_values(mdp, q), q, greedy_policy(q, tie_tol=tol), n, converged)
+
+
+@torch.no_grad()
+def policy_evaluation(
+    mdp: TabularMDP,
+    reward: torch.Tensor,
+    policy: torch.Tensor,
+    *,
+    method: EvaluationMethod = "auto",
+    tol: float | None = None,
+    max_iters: int = 100_000,
+    values: torch.Tensor | None = None,
+) -> PlanningResult:
+    """The value of a fixed stochastic policy, V_π = r_π + γ P_π V_π.
+
+    Args:
+        mdp: the MDP.
+        reward: (S,) or (S, A) reward.
+        policy: (S, A) policy, or (H, S, A) for a finite horizon.
+        method: ``"exact"`` solves (I − γ P_π) V = r_π densely, ``"iterative"`` sweeps
+            V ← r_π + γ P_π V until max|ΔV| ≤ tol·max(1, max|V|); ``"auto"`` solves exactly
+            when S ≤ 2048. A finite horizon is always exact backward induction.
+        tol: stopping tolerance of the iterative method (default by dtype).
+        max_iters: most sweeps of the iterative method.
+        values: optional (S,) warm start of the iterative method.
+
+    Returns:
+        A :class:`PlanningResult` whose ``policy`` is the one given.
+
+    Raises:
+        ValueError: invalid inputs, or (``"exact"``, γ = 1) a policy that does not reach a
+            terminal state with probability 1, whose value is unbounded.
+    """
+    r = mdp.check_reward(reward)
+    policy = mdp.check_policy(policy)
+    if method not in ("auto", "exact", "iterative"):
+        raise ValueError(f"method must be 'auto', 'exact' or 'iterative', got {method!r}")
+    tol = default_tol(mdp.dtype) if tol is None else tol
+    if mdp.horizon is not None:
+        steps = policy if policy.ndim == 3 else policy.expand(mdp.horizon, -1, -1)
+        v = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
+        vs, qs = [], []
+        for t in reversed(range(mdp.horizon)):
+            q = q_backup(mdp, r, v)
+            v = policy_values(mdp, steps[t], q)
+            vs.append(v)
+            qs.append(q)
+        return _result(mdp, torch.stack(vs[::-1]), torch.stack(qs[::-1]), policy, mdp.horizon, True)
+    if policy.ndim == 3:
+        raise ValueError("a time-indexed policy needs a finite horizon")
+
+    exact = method == "exact" or (method == "auto" and mdp.n_states <= EXACT_MAX_STATES)
+    if exact:
+        v = _solve_values(mdp, r, policy)
+        n, converged = 1, True
+    else:
+        v = initial_values(mdp, values)
+        converged = False
+        n = 0
+        for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
+            v_new = policy_values(mdp, policy, q_backup(mdp, r, v))
+            converged = stopped(v_new, v, tol)
+            v = v_new
+            if converged:
+                break
+    q = q_backup(mdp, r, v)
+    return _result(mdp, policy_values(mdp, policy, q), q, policy, n, converged)
+
+
+def _solve_values(mdp: TabularMDP, r: torch.Tensor, policy: torch.Tensor) -> torch.Tensor:
+    """Solve (I − γ P_π) V = r_π with V = 0 on terminal states."""
+    zeros = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
+    r_pi = policy_values(mdp, policy, q_backup(mdp, r, zeros))
+    eye = torch.eye(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
+    system = eye - mdp.discount * policy_matrix(mdp, policy)
+    improper = ValueError(
+        "the policy does not reach a terminal state with probability 1 (an improper policy "
+        "of a shortest-path problem): its value is unbounded"
+    )
+    try:
+        v = torch.linalg.solve(system, r_pi)
+    except torch.linalg.LinAlgError as err:
+        raise improper from err
+    if not bool(torch.isfinite(v).all()):
+        raise improper
+    return v
+
+
+@torch.no_grad()
+def proper_policy(mdp: TabularMDP) -> torch.Tensor:
+    """A deterministic policy that reaches a terminal state with probability 1.
+
+    States are layered by backward reachability from the terminal states; each state picks
+    its lowest allowed action with positive probability of reaching a lower layer, so every
+    state has a positive probability of terminating within (number of layers) steps.
+
+    Returns:
+        (S, A) one-hot policy (terminal rows, which are never used, pick action 0).
+
+    Raises:
+        ValueError: a state cannot reach a terminal state under any policy (the message
+            names it).
+    """
+    reached = mdp.terminal.clone()
+    action = torch.zeros(mdp.n_states, dtype=torch.int64, device=mdp.device)
+    while True:
+        hits = mdp.decides & ((mdp.prob > 0) & reached[mdp.next_state]).any(-1)
+        new = ~reached & hits.any(-1)
+        if not bool(new.any()):
+            break
+        action = torch.where(new, hits.to(torch.int8).argmax(-1), action)
+        reached |= new
+    if not bool(reached.all()):
+        s = int((~reached).nonzero()[0])
+        raise ValueError(f"state {s} cannot reach a terminal state under any policy")
+    return torch.nn.functional.one_hot(action, mdp.n_actions).to(mdp.dtype)
+
+
+@torch.no_grad()
+def policy_iteration(
+    mdp: TabularMDP,
+    reward: torch.Tensor,
+    *,
+    policy: torch.Tensor | None = None,
+    evaluation: EvaluationMethod = "iterative",
+    tol: float | None = None,
+    max_iters: int = 1_000,
+    eval_max_iters: int = 100_000,
+) -> PlanningResult:
+    """Optimal values and policy by policy iteration (evaluation + greedy improvement).
+
+    Each round evaluates the current policy (warm-started from the previous values when
+    iterative) and replaces it by the greedy policy of its Q; an action is only changed when
+    another is better by more than tol·max(1, |Q|), so the loop stops when the policy is
+    stable and cannot cycle between equally good actions.
+
+    Args:
+        mdp: the MDP.
+        reward: (S,) or (S, A) reward.
+        policy: initial (S, A) policy; by default the greedy policy of the immediate reward,
+            or :func:`proper_policy` for a shortest-path problem (γ = 1, no horizon).
+        evaluation: how each policy is evaluated (see :func:`policy_evaluation`).
+        tol: tolerance of evaluation and of the improvement test (default by dtype).
+        max_iters: most improvement rounds.
+        eval_max_iters: most sweeps of one iterative evaluation.
+
+    Returns:
+        A :class:`PlanningResult`; ``n_iters`` counts improvement rounds.
+    """
+    r = mdp.check_reward(reward)
+    tol = default_tol(mdp.dtype) if tol is None else tol
+    if policy is None:
+        if mdp.horizon is None and mdp.discount == 1.0:
+            policy = proper_policy(mdp)
+        else:
+            zeros = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
+            policy = greedy_policy(q_backup(mdp, r, zeros))
+    policy = mdp.check_policy(policy)
+    if mdp.horizon is not None and policy.ndim == 2:
+        policy = policy.expand(mdp.horizon, -1, -1)
+    actions = policy.argmax(-1)
+    values = None
+    converged = False
+    n = 0
+    for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
+        evaluated = policy_evaluation(
+            mdp, r, policy, method=evaluation, tol=tol, max_iters=eval_max_iters, values=values
+        )
+        values = evaluated.values if mdp.horizon is None else None
+        improved = greedy_policy(evaluated.q_values, tie_tol=tol, current=actions)
+        new_actions = improved.argmax(-1)
+        if bool((new_actions == actions).all()):
+            converged = evaluated.converged
+            break
+        policy, actions = improved, new_actions
+    else:  # out of rounds: the last improvement is still to be evaluated
+        evaluated = policy_evaluation(
+            mdp, r, policy, method=evaluation, tol=tol, max_iters=eval_max_iters, values=values
+        )
+    policy = torch.nn.functional.one_hot(actions, mdp.n_actions).to(mdp.dtype)
+    return _result(mdp, evaluated.values, evaluated.q_values, policy, n, converged)

@@ -1,0 +1,284 @@
+"""Soft value iteration, differentiable with respect to the reward.
+
+The soft Bellman backup (Ziebart 2010, max-causal-entropy; the backward pass of Algorithm 1,
+Ziebart et al. 2008, in log space):
+
+    Q(s, a) = r(s, a) + γ Σ_s' P(s'|s, a) V(s'),   V(s) = τ log Σ_a exp(Q(s, a)/τ),
+    log π(a|s) = (Q(s, a) − V(s))/τ.
+
+Its gradient is the occupancy measure: ∂(p₀·V)/∂r(s, a) = Σ_t γ^t P(s_t = s, a_t = a) under
+π, because ∂V(s)/∂Q(s, ·) = π(·|s). The custom backward passes below compute that gradient
+(or any vector-Jacobian product of V and Q) by the visitation recursion of
+``torch_irl.planning.visitation``:
+
+- discounted / shortest path: implicit differentiation of the fixed point, solving the
+  adjoint u = b + γ P_πᵀ u iteratively, memory O(S·A·K) whatever the number of sweeps;
+- finite horizon: the forward recursion over t = 0..H-1, memory O(H·S·A) for the outputs.
+
+``gradient="unrolled"`` differentiates the iterations with plain autograd instead (memory
+grows with the number of sweeps); it is kept as a cross-check.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, Literal
+
+import torch
+from torch import nn
+from torch.autograd.function import once_differentiable
+
+from torch_irl.mdp import TabularMDP
+from torch_irl.planning.bellman import (
+    PlanningResult,
+    default_tol,
+    initial_values,
+    q_backup,
+    soft_values,
+    stopped,
+)
+from torch_irl.planning.visitation import discounted_occupancy, finite_occupancy
+
+__all__ = ["SoftValueIteration", "soft_value_iteration"]
+
+Gradient = Literal["implicit", "unrolled"]
+
+
+def _iterate(
+    mdp: TabularMDP,
+    reward: torch.Tensor,
+    temperature: float,
+    tol: float,
+    max_iters: int,
+    values: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, int, bool]:
+    """Sweep soft backups from ``values`` to the fixed point; (V, Q, sweeps, converged)."""
+    v = values
+    converged = False
+    n = 0
+    for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
+        v_new, _ = soft_values(mdp, q_backup(mdp, reward, v), temperature)
+        converged = stopped(v_new.detach(), v.detach(), tol)
+        v = v_new
+        if converged:
+            break
+    q = q_backup(mdp, reward, v)
+    v, _ = soft_values(mdp, q, temperature)
+    return v, q, n, converged
+
+
+def _backward_induction(
+    mdp: TabularMDP, reward: torch.Tensor, temperature: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Finite horizon: V_H = 0, Q_t = r + γ P V_{t+1}, V_t = softmax_τ Q_t; ((H,S), (H,S,A))."""
+    assert mdp.horizon is not None  # callers check
+    v = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
+    vs, qs = [], []
+    for _ in range(mdp.horizon):
+        q = q_backup(mdp, reward, v)
+        v, _ = soft_values(mdp, q, temperature)
+        vs.append(v)
+        qs.append(q)
+    return torch.stack(vs[::-1]), torch.stack(qs[::-1])
+
+
+def _policy(mdp: TabularMDP, q: torch.Tensor, temperature: float) -> torch.Tensor:
+    pi = torch.softmax(q / temperature, dim=-1)
+    return torch.where(mdp.decides, pi, torch.zeros_like(pi))
+
+
+def _action_cotangent(mdp: TabularMDP, grad_q: torch.Tensor) -> torch.Tensor:
+    # Q is a constant on terminal states and disallowed actions.
+    return torch.where(mdp.decides, grad_q, torch.zeros_like(grad_q))
+
+
+class _SoftFixedPoint(torch.autograd.Function):
+    """(V, Q) at the soft Bellman fixed point, with the implicit (adjoint) backward pass."""
+
+    @staticmethod
+    def forward(
+        ctx: Any,
+        reward: torch.Tensor,
+        mdp: TabularMDP,
+        temperature: float,
+        tol: float,
+        max_iters: int,
+        values: torch.Tensor,
+        info: dict[str, Any],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        v, q, n, converged = _iterate(mdp, reward, temperature, tol, max_iters, values)
+        info.update(n_iters=n, converged=converged)
+        ctx.mdp, ctx.temperature, ctx.tol, ctx.max_iters = mdp, temperature, tol, max_iters
+        ctx.save_for_backward(q)
+        return v, q
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad_v: torch.Tensor, grad_q: torch.Tensor) -> tuple[Any, ...]:
+        (q,) = ctx.saved_tensors
+        mdp: TabularMDP = ctx.mdp
+        pi = _policy(mdp, q, ctx.temperature)
+        grad_q = _action_cotangent(mdp, grad_q)
+        u, n, converged = discounted_occupancy(
+            mdp, pi, grad_v, grad_q, tol=ctx.tol, max_iters=ctx.max_iters
+        )
+        if not converged:
+            warnings.warn(
+                f"soft value iteration: the adjoint solve did not converge in {n} sweeps",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+        return grad_q + pi * u[:, None], None, None, None, None, None, None
+
+
+class _SoftBackwardInduction(torch.autograd.Function):
+    """Finite-horizon (V_t, Q_t), with the forward visitation recursion as backward pass."""
+
+    @staticmethod
+    def forward(
+        ctx: Any, reward: torch.Tensor, mdp: TabularMDP, temperature: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        v, q = _backward_induction(mdp, reward, temperature)
+        ctx.mdp, ctx.temperature = mdp, temperature
+        ctx.save_for_backward(q)
+        return v, q
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad_v: torch.Tensor, grad_q: torch.Tensor) -> tuple[Any, ...]:
+        (q,) = ctx.saved_tensors
+        mdp: TabularMDP = ctx.mdp
+        pi = _policy(mdp, q, ctx.temperature)
+        _, pairs = finite_occupancy(mdp, pi, grad_v, _action_cotangent(mdp, grad_q))
+        return pairs, None, None
+
+
+def soft_value_iteration(
+    mdp: TabularMDP,
+    reward: torch.Tensor,
+    *,
+    temperature: float = 1.0,
+    tol: float | None = None,
+    max_iters: int = 10_000,
+    values: torch.Tensor | None = None,
+    gradient: Gradient = "implicit",
+) -> PlanningResult:
+    """Soft (maximum causal entropy) values and the Boltzmann policy, differentiable in r.
+
+    An infinite horizon sweeps soft backups from ``values`` (default 0) until
+    max|ΔV| ≤ tol·max(1, max|V|); a finite horizon H runs H steps of backward induction and
+    returns time-indexed (H, ...) tensors. Backups are in log space (logsumexp), finite for
+    rewards up to ±1e4 and temperatures down to 1e-3.
+
+    Args:
+        mdp: the MDP.
+        reward: (S,) or (S, A) reward; gradients flow back to it.
+        temperature: τ > 0; as τ → 0 the values approach the hard optimum.
+        tol: stopping tolerance (default 1e-10 in float64, 1e-5 in float32); also used by
+            the adjoint solve of the backward pass.
+        max_iters: most sweeps (forward, and adjoint in the backward pass).
+        values: optional (S,) warm start (detached), e.g. the previous step's values.
+        gradient: ``"implicit"`` (custom backward pass, constant memory) or ``"unrolled"``
+            (autograd through every sweep).
+
+    Returns:
+        A :class:`PlanningResult` with ``values``, ``q_values``, ``log_policy``, ``policy``.
+
+    Raises:
+        TypeError, ValueError: invalid reward, temperature, warm start or option.
+    """
+    r = mdp.check_reward(reward)
+    if isinstance(temperature, bool) or not isinstance(temperature, int | float):
+        raise TypeError(f"temperature must be a float, got {type(temperature).__name__}")
+    if not temperature > 0 or temperature == float("inf"):
+        raise ValueError(f"temperature must be positive and finite, got {temperature}")
+    if gradient not in ("implicit", "unrolled"):
+        raise ValueError(f"gradient must be 'implicit' or 'unrolled', got {gradient!r}")
+    temperature = float(temperature)
+    tol = default_tol(mdp.dtype) if tol is None else tol
+
+    if mdp.horizon is not None:
+        if gradient == "implicit":
+            v, q = _SoftBackwardInduction.apply(r, mdp, temperature)
+        else:
+            v, q = _backward_induction(mdp, r, temperature)
+        n, converged = mdp.horizon, True
+    else:
+        init = initial_values(mdp, values)
+        if gradient == "implicit":
+            info: dict[str, Any] = {}
+            v, q = _SoftFixedPoint.apply(r, mdp, temperature, tol, max_iters, init, info)
+            n, converged = info["n_iters"], info["converged"]
+        else:
+            v, q, n, converged = _iterate(mdp, r, temperature, tol, max_iters, init)
+    log_policy = torch.log_softmax(q / temperature, dim=-1)
+    return PlanningResult(
+        values=v,
+        q_values=q,
+        policy=log_policy.exp(),
+        log_policy=log_policy,
+        n_iters=n,
+        converged=converged,
+    )
+
+
+class SoftValueIteration(nn.Module):
+    """``nn.Module`` around :func:`soft_value_iteration` for one MDP.
+
+    ``module(reward)`` plans on the reward and returns a :class:`PlanningResult`. With
+    ``warm_start`` (infinite horizon) each call starts from the previous call's values, which
+    cuts the sweeps when the reward changes little between optimiser steps. ``module.to``
+    moves and casts the MDP too.
+
+    Args:
+        mdp: the MDP.
+        temperature, tol, max_iters, gradient: as :func:`soft_value_iteration`.
+        warm_start: start each call from the last call's values.
+    """
+
+    def __init__(
+        self,
+        mdp: TabularMDP,
+        *,
+        temperature: float = 1.0,
+        tol: float | None = None,
+        max_iters: int = 10_000,
+        gradient: Gradient = "implicit",
+        warm_start: bool = True,
+    ) -> None:
+        super().__init__()
+        self.mdp = mdp
+        self.temperature = temperature
+        self.tol = tol
+        self.max_iters = max_iters
+        self.gradient: Gradient = gradient
+        self.warm_start = warm_start
+        self._values: torch.Tensor | None = None
+
+    def reset(self) -> None:
+        """Forget the warm start."""
+        self._values = None
+
+    def forward(self, reward: torch.Tensor) -> PlanningResult:
+        result = soft_value_iteration(
+            self.mdp,
+            reward,
+            temperature=self.temperature,
+            tol=self.tol,
+            max_iters=self.max_iters,
+            values=self._values if self.warm_start else None,
+            gradient=self.gradient,
+        )
+        if self.warm_start and self.mdp.horizon is None:
+            self._values = result.values.detach()
+        return result
+
+    def _apply(self, fn: Any, recurse: bool = True) -> SoftValueIteration:
+        super()._apply(fn, recurse)
+        self.mdp = self.mdp._map(fn)
+        if self._values is not None:
+            self._values = fn(self._values)
+        return self
+
+    def extra_repr(self) -> str:
+        return f"{self.mdp!r}, temperature={self.temperature}, gradient={self.gradient!r}"

@@ -1,0 +1,179 @@
+"""State(-action) visitation: the forward pass of Algorithm 1, Ziebart et al. (2008).
+
+D_0(s) = p₀(s), D_{t+1}(s) = γ Σ_{s',a} D_t(s') π(a|s') P(s|s', a), and the visitation is
+D = Σ_t D_t (a discounted occupancy measure when γ < 1). Visitation counts decisions, so
+terminal states have visitation 0: mass that reaches them leaves. With a finite horizon H the
+sum runs over t = 0..H-1; otherwise it is the solution of d = p₀ + γ P_πᵀ d.
+
+The same recursion, with sources injected on the way, is the backward pass of soft value
+iteration (``torch_irl.planning.soft``); the two share :func:`discounted_occupancy` and
+:func:`finite_occupancy`.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+
+from torch_irl.mdp import TabularMDP
+from torch_irl.planning.bellman import default_tol, policy_matrix, stopped
+
+__all__ = ["discounted_occupancy", "finite_occupancy", "state_visitation"]
+
+#: Largest S for which ``method="auto"`` solves the linear system exactly.
+EXACT_MAX_STATES = 2048
+
+
+def _live(mdp: TabularMDP, x: torch.Tensor) -> torch.Tensor:
+    return torch.where(mdp.terminal, torch.zeros_like(x), x)
+
+
+def discounted_occupancy(
+    mdp: TabularMDP,
+    policy: torch.Tensor,
+    state_source: torch.Tensor,
+    action_source: torch.Tensor | None = None,
+    *,
+    tol: float,
+    max_iters: int,
+) -> tuple[torch.Tensor, int, bool]:
+    """Solve u = b + γ P_πᵀ u iteratively, with b = state_source + γ Pᵀ action_source.
+
+    Mass on terminal states is dropped at every step. ``action_source`` is mass placed on
+    state-action pairs (it moves on through the dynamics but is not re-weighted by π).
+
+    Args:
+        mdp: the MDP.
+        policy: (S, A) policy, zero on disallowed actions.
+        state_source: (S,) mass injected at the states.
+        action_source: optional (S, A) mass injected at the state-action pairs.
+        tol: stopping tolerance, max|Δu| ≤ tol·max(1, max|u|).
+        max_iters: most sweeps.
+
+    Returns:
+        (u (S,), sweeps, converged); the state-action occupancy is π·u (+ action_source).
+    """
+    b = state_source
+    if action_source is not None:
+        b = b + mdp.discount * mdp.push(action_source)
+    b = _live(mdp, b)
+    u = b
+    converged = False
+    n = 0
+    for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
+        u_new = b + mdp.discount * _live(mdp, mdp.push(policy * u[:, None]))
+        converged = stopped(u_new, u, tol)
+        u = u_new
+        if converged:
+            break
+    return u, n, converged
+
+
+def finite_occupancy(
+    mdp: TabularMDP,
+    policy: torch.Tensor,
+    state_source: torch.Tensor,
+    action_source: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The forward recursion over t = 0..H-1 with sources injected at each step.
+
+    u_t = b_t + γ P_{π,t-1}ᵀ(π_{t-1} u_{t-1} + c_{t-1}) with state sources b_t and
+    state-action sources c_t; mass on terminal states is dropped.
+
+    Args:
+        mdp: the MDP (with a horizon H).
+        policy: (H, S, A) or (S, A) policy, zero on disallowed actions.
+        state_source: (H, S) mass injected at the states at each step.
+        action_source: optional (H, S, A) mass injected at the state-action pairs.
+
+    Returns:
+        (Σ_t u_t (S,), Σ_t (π_t u_t + c_t) (S, A)).
+    """
+    assert mdp.horizon is not None  # callers check
+    carry = torch.zeros(mdp.n_states, dtype=state_source.dtype, device=state_source.device)
+    states = torch.zeros_like(carry)
+    pairs = torch.zeros(mdp.n_states, mdp.n_actions, dtype=carry.dtype, device=carry.device)
+    for t in range(mdp.horizon):
+        u = _live(mdp, state_source[t] + carry)
+        pi = policy[t] if policy.ndim == 3 else policy
+        mass = pi * u[:, None]
+        if action_source is not None:
+            mass = mass + action_source[t]
+        states = states + u
+        pairs = pairs + mass
+        carry = mdp.discount * mdp.push(mass)
+    return states, pairs
+
+
+@torch.no_grad()
+def state_visitation(
+    mdp: TabularMDP,
+    policy: torch.Tensor,
+    *,
+    initial: torch.Tensor | None = None,
+    state_action: bool = False,
+    method: Literal["auto", "exact", "iterative"] = "auto",
+    tol: float | None = None,
+    max_iters: int = 100_000,
+) -> torch.Tensor:
+    """Expected (discounted) visitation of a policy: Σ_t γ^t P(s_t = s) over decisions.
+
+    Totals: H (finite horizon, γ = 1) or Σ_t γ^t; 1/(1 − γ) for an infinite horizon without
+    terminal states; less when mass reaches a terminal state.
+
+    Args:
+        mdp: the MDP.
+        policy: (S, A) policy, or (H, S, A) for a finite horizon.
+        initial: (S,) start distribution (default ``mdp.initial``).
+        state_action: return D(s, a) = Σ_t γ^t P(s_t = s, a_t = a) instead of D(s).
+        method: infinite horizon only: ``"exact"`` solves (I − γ P_πᵀ) d = p₀ densely,
+            ``"iterative"`` runs the forward pass to convergence; ``"auto"`` is exact when
+            S ≤ 2048. A finite horizon always runs the H-step forward pass.
+        tol: stopping tolerance of the iterative method (default by dtype).
+        max_iters: most sweeps of the iterative method.
+
+    Returns:
+        (S,) or (S, A) visitation.
+
+    Raises:
+        ValueError: invalid inputs, or a shortest-path policy whose visitation does not
+            converge (it does not reach a terminal state with probability 1).
+    """
+    policy = mdp.check_policy(policy)
+    p0 = mdp.initial if initial is None else initial
+    if not isinstance(p0, torch.Tensor) or tuple(p0.shape) != (mdp.n_states,):
+        shape = tuple(p0.shape) if isinstance(p0, torch.Tensor) else type(p0).__name__
+        raise ValueError(f"initial must have shape ({mdp.n_states},), got {shape}")
+    p0 = p0.to(device=mdp.device, dtype=mdp.dtype)
+    policy = torch.where(mdp.decides, policy, torch.zeros_like(policy))
+    if method not in ("auto", "exact", "iterative"):
+        raise ValueError(f"method must be 'auto', 'exact' or 'iterative', got {method!r}")
+
+    if mdp.horizon is not None:
+        sources = torch.zeros(mdp.horizon, mdp.n_states, dtype=mdp.dtype, device=mdp.device)
+        sources[0] = p0
+        states, pairs = finite_occupancy(mdp, policy, sources)
+        return pairs if state_action else states
+    if policy.ndim == 3:
+        raise ValueError("a time-indexed policy needs a finite horizon")
+
+    if method == "exact" or (method == "auto" and mdp.n_states <= EXACT_MAX_STATES):
+        eye = torch.eye(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
+        system = eye - mdp.discount * policy_matrix(mdp, policy).T
+        try:
+            d = torch.linalg.solve(system, _live(mdp, p0))
+        except torch.linalg.LinAlgError as err:
+            raise ValueError(
+                "the visitation is unbounded: the policy does not reach a terminal state "
+                "with probability 1"
+            ) from err
+    else:
+        tol = default_tol(mdp.dtype) if tol is None else tol
+        d, n, converged = discounted_occupancy(mdp, policy, p0, tol=tol, max_iters=max_iters)
+        if not converged:
+            raise ValueError(
+                f"the visitation did not converge in {n} sweeps (tol {tol}); with discount 1 "
+                "the policy may not reach a terminal state with probability 1"
+            )
+    return d[:, None] * policy if state_action else d
