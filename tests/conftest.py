@@ -2,17 +2,11 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import torch
+from oracles import DenseMDP
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from oracles import DenseMDP  # noqa: E402
-
-from torch_irl import TabularMDP  # noqa: E402
+from torch_irl import TabularMDP
 
 
 def to_tabular(m: DenseMDP, *, horizon: int | None = None, dtype=torch.float64) -> TabularMDP:

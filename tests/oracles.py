@@ -96,8 +96,7 @@ def evaluate(m: DenseMDP, pi: np.ndarray) -> np.ndarray:
 
 def all_deterministic_policies(m: DenseMDP):
     choices = [
-        [a for a in range(m.A) if m.allowed[s, a]] if not m.terminal[s] else [0]
-        for s in range(m.S)
+        [a for a in range(m.A) if m.allowed[s, a]] if not m.terminal[s] else [0] for s in range(m.S)
     ]
     for actions in itertools.product(*choices):
         pi = np.zeros((m.S, m.A))

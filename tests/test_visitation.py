@@ -113,7 +113,7 @@ def test_improper_policy_visitation_is_an_error():
         terminal=torch.tensor([False, True]),
     )
     pi = torch.ones(2, 1, dtype=torch.float64)
-    with pytest.raises(ValueError, match="unbounded|did not converge"):
+    with pytest.raises(ValueError, match=r"unbounded|did not converge"):
         state_visitation(mdp, pi, method="exact")
     with pytest.raises(ValueError, match="did not converge"):
         state_visitation(mdp, pi, method="iterative", max_iters=500)

@@ -203,8 +203,10 @@ class TabularMDP:
                 "path); give a horizon, terminal states or a discount < 1"
             )
 
-        # Renormalise decision rows so that mass is conserved to the last bit.
-        scale = torch.where(row_sum > PROB_ATOL, row_sum, torch.ones_like(row_sum))
+        # Renormalise rows that are off by more than rounding, so that mass is conserved;
+        # rows already summing to 1 are kept bit for bit (to_dense round-trips exactly).
+        off = (row_sum > PROB_ATOL) & ((row_sum - 1).abs() > 8 * torch.finfo(prob.dtype).eps)
+        scale = torch.where(off, row_sum, torch.ones_like(row_sum))
         prob = prob / scale[..., None]
         self.next_state, self.prob = _canonical_successors(next_state, prob, n_states)
         self.initial = initial / initial.sum()

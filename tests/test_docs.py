@@ -1,0 +1,43 @@
+"""Every ```python block in the README and docs/ runs (blocks of one page share a namespace)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = sorted([ROOT / "README.md", *(ROOT / "docs").rglob("*.md")])
+BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
+
+
+def test_pages_exist():
+    names = {p.relative_to(ROOT).as_posix() for p in PAGES}
+    assert {"docs/concepts/mdp.md", "docs/concepts/planning.md", "README.md"} <= names
+
+
+WITH_CODE = [p for p in PAGES if BLOCK.search(p.read_text(encoding="utf-8"))]
+
+
+@pytest.mark.parametrize("page", WITH_CODE, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_code_blocks_run(page):
+    blocks = BLOCK.findall(page.read_text(encoding="utf-8"))
+    namespace: dict = {"__name__": "__docs__"}
+    for i, code in enumerate(blocks):
+        try:
+            exec(compile(code, f"{page.name}[block {i}]", "exec"), namespace)
+        except Exception as err:  # pragma: no cover - the message is the point
+            raise AssertionError(f"{page.name}, python block {i} failed: {err!r}") from err
+
+
+def test_main_example_runs():
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "plan_gridworld.py")],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "gradient identity" in out and "24.4" in out
