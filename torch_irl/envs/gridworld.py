@@ -1,0 +1,123 @@
+"""A slippery gridworld with walls, goal cells and start cells, from a size or an ASCII map."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from torch_irl.envs.grid import ACTION_NAMES, check_layout, step_cells
+from torch_irl.envs.world import World
+from torch_irl.features import one_hot_features
+from torch_irl.mdp import TabularMDP
+
+__all__ = ["GRID_CHARS", "gridworld"]
+
+#: Map characters: free cell, wall, goal (terminal) cell, start cell.
+GRID_CHARS = ".#GS"
+
+
+def gridworld(
+    size: int | tuple[int, int] | None = None,
+    *,
+    layout: Sequence[str] | None = None,
+    slip: float = 0.0,
+    goal_reward: float = 1.0,
+    step_cost: float = 0.0,
+    cell_rewards: torch.Tensor | None = None,
+    goal_terminal: bool = True,
+    discount: float = 0.9,
+    horizon: int | None = None,
+    dtype: torch.dtype = torch.float64,
+) -> World:
+    """A gridworld with actions north, south, east, west, stay.
+
+    The intended move succeeds with probability 1 − ``slip``; otherwise one of the other four
+    moves happens, uniformly (``slip``/4 each). A move into a wall or off the grid keeps the
+    agent in place. States are the non-wall cells in row-major order.
+
+    Args:
+        size: n or (rows, cols) for an open grid whose bottom-right cell is the goal; give
+            either ``size`` or ``layout``.
+        layout: ASCII map, row 0 (north) first: ``.`` free, ``#`` wall, ``G`` goal, ``S``
+            start. The start distribution is uniform over ``S`` cells, or over all non-goal
+            cells when there are none.
+        slip: probability that the intended move is replaced by another.
+        goal_reward: reward for a move that enters a goal cell (expected over the slip).
+        step_cost: cost of every decision: r(s, a) = goal_reward·P(enter goal | s, a) −
+            step_cost.
+        cell_rewards: optional (rows, cols) reward per cell, given to every decision taken
+            in that cell (a state reward); replaces ``goal_reward`` and ``step_cost``.
+        goal_terminal: goal cells are terminal (absorbing) states.
+        discount, horizon: as :class:`TabularMDP`.
+        dtype: float dtype of the MDP.
+
+    Returns:
+        A :class:`World` with one-hot state features, ``coords`` (S, 2) and ``layout``.
+
+    Raises:
+        ValueError: both or neither of ``size`` and ``layout``, a bad map (the character, row
+            and column are named), a slip outside [0, 1], or ``cell_rewards`` of the wrong
+            shape.
+    """
+    if (size is None) == (layout is None):
+        raise ValueError("give exactly one of size and layout")
+    if layout is None:
+        assert size is not None
+        n_rows, n_cols = (size, size) if isinstance(size, int) else size
+        if n_rows < 1 or n_cols < 1:
+            raise ValueError(f"size must be positive, got {size}")
+        rows_text = ["." * n_cols for _ in range(n_rows)]
+        rows_text[-1] = rows_text[-1][:-1] + "G"
+        layout = rows_text
+    layout = list(layout)
+    n_rows, n_cols = check_layout(layout, GRID_CHARS, what="gridworld")
+    if not 0.0 <= slip <= 1.0:
+        raise ValueError(f"slip must lie in [0, 1], got {slip}")
+    chars = [[ch for ch in row] for row in layout]
+    wall = torch.tensor([[ch == "#" for ch in row] for row in chars])
+    cell_rows, cell_cols = (~wall).nonzero(as_tuple=True)
+    if cell_rows.numel() == 0:
+        raise ValueError("gridworld layout has no free cell")
+    index = torch.full((n_rows, n_cols), -1, dtype=torch.int64)
+    index[cell_rows, cell_cols] = torch.arange(cell_rows.numel())
+    kind = [chars[int(r)][int(c)] for r, c in zip(cell_rows, cell_cols, strict=True)]
+    goal = torch.tensor([k == "G" for k in kind])
+    start = torch.tensor([k == "S" for k in kind])
+
+    r2, c2, ok = step_cells(cell_rows, cell_cols, n_rows, n_cols, wall)
+    here = torch.arange(cell_rows.numel())[:, None].expand(-1, 5)
+    outcome = torch.where(ok, index[r2.clamp(0, n_rows - 1), c2.clamp(0, n_cols - 1)], here)
+    n_states, n_actions = cell_rows.numel(), len(ACTION_NAMES)
+    # prob[s, a, m]: the outcome of move m when action a is intended.
+    eye = torch.eye(n_actions, dtype=dtype)
+    move_prob = (1 - slip) * eye + slip / (n_actions - 1) * (1 - eye)
+    next_state = outcome[:, None, :].expand(n_states, n_actions, n_actions).contiguous()
+    prob = move_prob[None].expand(n_states, -1, -1).contiguous()
+
+    if cell_rewards is not None:
+        if tuple(cell_rewards.shape) != (n_rows, n_cols):
+            raise ValueError(
+                f"cell_rewards must have shape (rows, cols) = ({n_rows}, {n_cols}), "
+                f"got {tuple(cell_rewards.shape)}"
+            )
+        reward = cell_rewards.to(dtype)[cell_rows, cell_cols]
+    else:
+        enters_goal = (prob * goal[next_state].to(dtype)).sum(-1)
+        reward = goal_reward * enters_goal - step_cost
+    terminal = goal if goal_terminal else torch.zeros_like(goal)
+    starts = start if bool(start.any()) else ~terminal
+    initial = starts.to(dtype) / starts.sum()
+    mdp = TabularMDP(
+        next_state, prob, initial, discount=discount, horizon=horizon, terminal=terminal
+    )
+    return World(
+        name="gridworld",
+        mdp=mdp,
+        true_reward=reward,
+        features=one_hot_features(n_states, dtype=dtype),
+        coords=torch.stack([cell_rows, cell_cols], dim=1),
+        layout=layout,
+        action_names=ACTION_NAMES,
+        info={"goal": goal, "start": start},
+    )

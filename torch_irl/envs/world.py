@@ -1,0 +1,38 @@
+"""The ``World`` returned by every environment builder."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from torch_irl.mdp import TabularMDP
+
+__all__ = ["World"]
+
+
+@dataclass(frozen=True)
+class World:
+    """A world: its MDP, the reward that the expert optimises, and default features.
+
+    Attributes:
+        name: a short name ("gridworld", "objectworld", "drone", ...).
+        mdp: the :class:`TabularMDP`.
+        true_reward: (S,) or (S, A) reward in the MDP's dtype.
+        features: (S, F) (or (S, A, F)) default feature tensor for reward models.
+        coords: (S, 2) (row, column) or (S, 3) (row, column, carrying) of a grid world's
+            states, int64; None for worlds without a grid.
+        layout: the map as a list of strings (row 0 first), None without a grid.
+        action_names: one name per action.
+        info: world-specific extras (object placement, station cells, ...).
+    """
+
+    name: str
+    mdp: TabularMDP
+    true_reward: torch.Tensor
+    features: torch.Tensor
+    coords: torch.Tensor | None = None
+    layout: list[str] | None = None
+    action_names: tuple[str, ...] = ()
+    info: dict[str, Any] = field(default_factory=dict)
