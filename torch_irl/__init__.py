@@ -1,5 +1,6 @@
 """torch_irl: differentiable inverse reinforcement learning on discrete MDPs."""
 
+from torch_irl.data import Demonstrations, rollout
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import (
     PlanningResult,
@@ -15,6 +16,7 @@ from torch_irl.planning import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "Demonstrations",
     "PlanningResult",
     "SoftValueIteration",
     "TabularMDP",
@@ -22,6 +24,7 @@ __all__ = [
     "policy_evaluation",
     "policy_iteration",
     "proper_policy",
+    "rollout",
     "soft_value_iteration",
     "state_visitation",
     "value_iteration",
