@@ -19,15 +19,16 @@ if TYPE_CHECKING:
 
 __all__ = ["ascii_world", "render_world"]
 
-# Colours of map characters (RGB in [0, 1]).
+# Map characters drawn as coloured cells, per world (RGB in [0, 1]).
 _MARKS = {
-    "#": ("wall", (0.15, 0.15, 0.15)),
-    "T": ("tree", (0.13, 0.55, 0.13)),
-    "G": ("goal", (1.0, 0.84, 0.0)),
-    "S": ("shooter", (0.0, 0.8, 0.8)),
-    "P": ("pick-up", (1.0, 0.9, 0.1)),
-    "D": ("drop-off", (0.1, 0.3, 1.0)),
-    "B": ("base", (0.9, 0.1, 0.1)),
+    "gridworld": {"#": ("wall", (0.15, 0.15, 0.15)), "G": ("goal", (1.0, 0.84, 0.0))},
+    "drone": {
+        "T": ("tree", (0.13, 0.55, 0.13)),
+        "S": ("shooter", (0.0, 0.8, 0.8)),
+        "P": ("pick-up", (1.0, 0.9, 0.1)),
+        "D": ("drop-off", (0.1, 0.3, 1.0)),
+        "B": ("base", (0.9, 0.1, 0.1)),
+    },
 }
 _ARROWS = {"north": "↑", "south": "↓", "east": "→", "west": "←", "stay": "·", "hover": "·"}
 _DELTA = {"north": (-1, 0), "south": (1, 0), "east": (0, 1), "west": (0, -1)}
@@ -87,11 +88,12 @@ def render_world(
     n_rows, n_cols = len(layout), len(layout[0])
     show = _layer(world, carrying)
     dpi = 100
+    cell_pixels = max(cell_pixels, 360 // n_cols)  # small maps still get a readable picture
     fig = Figure(
         figsize=(n_cols * cell_pixels / dpi + 1.2, n_rows * cell_pixels / dpi + 0.6), dpi=dpi
     )
     canvas = FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.02, 0.02, 0.8, 0.88))
+    ax = fig.add_axes((0.02, 0.07, 0.8, 0.84))
     image = np.full((n_rows, n_cols), np.nan)
     if values is not None:
         v = values.detach().cpu().to(torch.float64)
@@ -105,10 +107,40 @@ def render_world(
         fig.colorbar(mesh, ax=ax, fraction=0.046, pad=0.02)
     else:
         ax.imshow(np.zeros((n_rows, n_cols)), cmap="Greys", vmin=0, vmax=1)
+    marks = _MARKS.get(world.name, {})
     for r, row in enumerate(layout):
         for c, ch in enumerate(row):
-            if ch in _MARKS:
-                ax.add_patch(_square(r, c, _MARKS[ch][1]))
+            if ch in marks:
+                ax.add_patch(_square(r, c, marks[ch][1]))
+    present = [
+        (name, colour) for ch, (name, colour) in marks.items() if any(ch in row for row in layout)
+    ]
+    if present:
+        from matplotlib.patches import Patch
+
+        handles = [Patch(color=colour, label=name) for name, colour in present]
+        ax.legend(
+            handles=handles,
+            loc="upper left",
+            bbox_to_anchor=(0.0, -0.01),
+            ncol=len(handles),
+            fontsize=7,
+            frameon=False,
+            handlelength=1.0,
+        )
+    objects = world.info.get("objects")
+    if isinstance(objects, torch.Tensor):  # objectworld: outer colour ring, inner colour dot
+        palette = ("red", "blue", "orange", "magenta", "cyan", "lime")
+        for row, col, outer, inner in objects.tolist():
+            ax.plot(col, row, "o", markersize=11, color=palette[outer % len(palette)])
+            ax.plot(
+                col,
+                row,
+                "o",
+                markersize=5,
+                color=palette[inner % len(palette)],
+                markeredgecolor="white",
+            )
     if policy is not None:
         actions = _actions(world, policy)
         for s in show.tolist():
@@ -148,7 +180,7 @@ def render_world(
 def _square(r: int, c: int, colour: tuple[float, float, float]) -> Rectangle:
     from matplotlib.patches import Rectangle
 
-    return Rectangle((c - 0.5, r - 0.5), 1, 1, color=colour)
+    return Rectangle((c - 0.5, r - 0.5), 1, 1, facecolor=colour, edgecolor="black", linewidth=0.8)
 
 
 def ascii_world(world: World, *, policy: torch.Tensor | None = None, carrying: int = 0) -> str:
