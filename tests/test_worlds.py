@@ -70,6 +70,7 @@ def test_gridworld_from_size_and_cell_rewards():
         (["..", ".x"], r"unknown character 'x' at row 1, column 1"),
         (["...", ".."], "row 1 has 2 characters"),
         ([], "empty"),
+        (["GG"], "no cell to start from"),
     ],
 )
 def test_gridworld_bad_maps(layout, match):

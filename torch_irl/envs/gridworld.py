@@ -107,6 +107,8 @@ def gridworld(
         reward = goal_reward * enters_goal - step_cost
     terminal = goal if goal_terminal else torch.zeros_like(goal)
     starts = start if bool(start.any()) else ~terminal
+    if not bool(starts.any()):
+        raise ValueError("gridworld layout has no cell to start from (every free cell is a goal)")
     initial = starts.to(dtype) / starts.sum()
     mdp = TabularMDP(
         next_state, prob, initial, discount=discount, horizon=horizon, terminal=terminal
