@@ -1,5 +1,6 @@
 """torch_irl: differentiable inverse reinforcement learning on discrete MDPs."""
 
+from torch_irl import metrics
 from torch_irl.data import Demonstrations, rollout
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import (
@@ -12,15 +13,24 @@ from torch_irl.planning import (
     state_visitation,
     value_iteration,
 )
+from torch_irl.rewards import LinearReward, MLPReward
+from torch_irl.trainers import ExpertVisitation, MaxEntConfig, MaxEntIRL, MaxEntResult
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Demonstrations",
+    "ExpertVisitation",
+    "LinearReward",
+    "MLPReward",
+    "MaxEntConfig",
+    "MaxEntIRL",
+    "MaxEntResult",
     "PlanningResult",
     "SoftValueIteration",
     "TabularMDP",
     "__version__",
+    "metrics",
     "policy_evaluation",
     "policy_iteration",
     "proper_policy",

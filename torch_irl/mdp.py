@@ -400,7 +400,7 @@ class TabularMDP:
         finite = torch.isfinite(reward.detach())
         if not bool(finite.all()):
             s, a = _first_index(~finite)
-            raise ValueError(f"reward[{s}, {a}] is not finite: {float(reward[s, a])}")
+            raise ValueError(f"reward[{s}, {a}] is not finite: {float(reward.detach()[s, a])}")
         return reward
 
     def check_policy(self, policy: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,414 @@
+"""Maximum-entropy IRL (Ziebart et al. 2008; max-causal-entropy, Ziebart 2010), linear or
+deep (Wulfmeier et al. 2015).
+
+The trainer maximises the dual
+
+    L(θ) = r_θ · μ̃ − p̃₀ · V_θ,
+
+with μ̃ the demonstrations' (discounted or finite-horizon) visitation, p̃₀ their start
+distribution and V_θ the soft values of r_θ. Because ∂(p̃₀·V)/∂r is the soft policy's
+visitation D, ∇_θ L = (μ̃ − D) · ∂r_θ/∂θ; for a linear reward that is f̃ − Σ_s D_s f_s, the
+gradient of the lecture's Algorithm. The *classic* mode replaces the soft planner by the greedy
+policy of value or policy iteration and D by its visitation (the lecture's steps 2-4).
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import torch
+from torch import nn
+
+from torch_irl.data import Demonstrations
+from torch_irl.mdp import TabularMDP
+from torch_irl.planning import (
+    SoftValueIteration,
+    policy_iteration,
+    soft_value_iteration,
+    state_visitation,
+    value_iteration,
+)
+
+__all__ = [
+    "ExpertVisitation",
+    "MaxEntConfig",
+    "MaxEntIRL",
+    "MaxEntResult",
+    "TrainingDiverged",
+    "optimizer_class",
+]
+
+Logger = Callable[[int, Mapping[str, float]], None]
+
+
+class TrainingDiverged(FloatingPointError):
+    """The loss or gradient became non-finite; the parameters are those of the last good
+    step."""
+
+
+def _optimizers() -> dict[str, type[torch.optim.Optimizer]]:
+    return {
+        name.lower(): cls
+        for name, cls in vars(torch.optim).items()
+        if isinstance(cls, type)
+        and issubclass(cls, torch.optim.Optimizer)
+        and cls is not torch.optim.Optimizer
+    }
+
+
+def optimizer_class(name: str) -> type[torch.optim.Optimizer]:
+    """The ``torch.optim`` optimiser called ``name`` (case-insensitive: adam, sgd, lbfgs, ...).
+
+    Raises:
+        ValueError: no such optimiser; the message lists them and suggests the closest.
+    """
+    table = _optimizers()
+    key = name.lower()
+    if key not in table:
+        close = difflib.get_close_matches(key, table, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(
+            f"unknown optimizer {name!r}{hint}; choose one of {', '.join(sorted(table))}"
+        )
+    return table[key]
+
+
+@dataclass(frozen=True)
+class MaxEntConfig:
+    """Hyper-parameters of :class:`MaxEntIRL` (all scalars; documented in
+    docs/algorithms/maxent.md).
+
+    Attributes:
+        planner: ``"soft"`` (the max-causal-entropy dual, autograd through soft value
+            iteration) or the classic mode ``"value_iteration"`` / ``"policy_iteration"``
+            (greedy policy, its visitation, explicit gradient).
+        temperature: τ of soft value iteration.
+        optimizer: a ``torch.optim`` name (``"adam"``, ``"sgd"``, ``"lbfgs"``, ...).
+        lr: learning rate.
+        l1, l2: weights of λ₁‖θ‖₁ + λ₂‖θ‖² on all parameters.
+        grad_clip: clip the gradient's global norm to this value (None: no clipping).
+        max_steps: step budget.
+        tol: stop when ‖μ̃ − D‖∞ ≤ tol.
+        planner_tol: tolerance of the planner (None: its dtype default).
+        planner_max_iters: most planner sweeps per step.
+        warm_start: start each soft planning from the previous step's values.
+        gradient: ``"implicit"`` or ``"unrolled"`` soft value iteration gradient.
+    """
+
+    planner: Literal["soft", "value_iteration", "policy_iteration"] = "soft"
+    temperature: float = 1.0
+    optimizer: str = "adam"
+    lr: float = 0.05
+    l1: float = 0.0
+    l2: float = 0.0
+    grad_clip: float | None = None
+    max_steps: int = 500
+    tol: float = 1e-4
+    planner_tol: float | None = None
+    planner_max_iters: int = 10_000
+    warm_start: bool = True
+    gradient: Literal["implicit", "unrolled"] = "implicit"
+
+    def __post_init__(self) -> None:
+        if self.planner not in ("soft", "value_iteration", "policy_iteration"):
+            raise ValueError(
+                "planner must be 'soft', 'value_iteration' or 'policy_iteration', got "
+                f"{self.planner!r}"
+            )
+        optimizer_class(self.optimizer)
+        positive = {"temperature": self.temperature, "lr": self.lr}
+        for name, value in positive.items():
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        for name, value in (("l1", self.l1), ("l2", self.l2), ("tol", self.tol)):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a non-negative number, got {value!r}")
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ValueError(f"grad_clip must be positive or None, got {self.grad_clip!r}")
+        if self.max_steps < 0 or self.planner_max_iters < 1:
+            raise ValueError("max_steps must be >= 0 and planner_max_iters >= 1")
+        if self.gradient not in ("implicit", "unrolled"):
+            raise ValueError(f"gradient must be 'implicit' or 'unrolled', got {self.gradient!r}")
+
+
+@dataclass(frozen=True)
+class ExpertVisitation:
+    """What MaxEnt needs of the expert: its visitation μ̃ and start distribution p̃₀.
+
+    Attributes:
+        visitation: (S,) or (S, A) (discounted) visitation, in the MDP's convention.
+        start: (S,) start distribution.
+    """
+
+    visitation: torch.Tensor
+    start: torch.Tensor
+
+    @classmethod
+    def from_demonstrations(
+        cls, demos: Demonstrations, mdp: TabularMDP, *, state_action: bool = False
+    ) -> ExpertVisitation:
+        """Empirical μ̃ and p̃₀ of validated demonstrations."""
+        demos.validate(mdp)
+        return cls(
+            visitation=demos.visitation(mdp, state_action=state_action),
+            start=demos.start_distribution(mdp.n_states, dtype=mdp.dtype).to(mdp.device),
+        )
+
+
+@dataclass(frozen=True)
+class MaxEntResult:
+    """What :meth:`MaxEntIRL.fit` returns.
+
+    Attributes:
+        reward: the learned reward, (S,) or (S, A), detached.
+        policy: its soft-optimal (or, in classic mode, greedy) policy.
+        history: one dict of logged metrics per step.
+        converged: the visitation gap fell below ``tol`` within the budget.
+        n_steps: optimiser steps taken in total.
+    """
+
+    reward: torch.Tensor
+    policy: torch.Tensor
+    history: list[dict[str, float]] = field(repr=False)
+    converged: bool
+    n_steps: int
+
+
+class MaxEntIRL:
+    """Fit a reward model to demonstrations by maximum entropy IRL.
+
+    Args:
+        mdp: the MDP (its discount and horizon are used everywhere).
+        features: (S, F) or (S, A, F) features in the MDP's dtype.
+        reward_model: an ``nn.Module`` mapping features to rewards (e.g. ``LinearReward``).
+        demos: :class:`Demonstrations` (validated against the MDP) or an exact
+            :class:`ExpertVisitation`.
+        config: hyper-parameters.
+        logger: optional ``logger(step, metrics)`` called after every step.
+
+    Raises:
+        ValueError: features of the wrong shape, demonstrations outside the MDP or empty.
+        TypeError: features of another dtype than the MDP's.
+    """
+
+    def __init__(
+        self,
+        mdp: TabularMDP,
+        features: torch.Tensor,
+        reward_model: nn.Module,
+        demos: Demonstrations | ExpertVisitation,
+        *,
+        config: MaxEntConfig | None = None,
+        logger: Logger | None = None,
+    ) -> None:
+        self.config = config if config is not None else MaxEntConfig()
+        if not isinstance(features, torch.Tensor):
+            raise TypeError(f"features must be a torch.Tensor, got {type(features).__name__}")
+        if (
+            features.ndim not in (2, 3)
+            or features.shape[0] != mdp.n_states
+            or (features.ndim == 3 and features.shape[1] != mdp.n_actions)
+        ):
+            raise ValueError(
+                f"features must be (S, F) or (S, A, F) with S = {mdp.n_states}, A = "
+                f"{mdp.n_actions}; got {tuple(features.shape)}"
+            )
+        if features.dtype != mdp.dtype:
+            raise TypeError(f"features have dtype {features.dtype} but the MDP has {mdp.dtype}")
+        state_action = features.ndim == 3
+        if isinstance(demos, Demonstrations):
+            demos = ExpertVisitation.from_demonstrations(demos, mdp, state_action=state_action)
+        expected = (mdp.n_states, mdp.n_actions) if state_action else (mdp.n_states,)
+        if tuple(demos.visitation.shape) != expected:
+            raise ValueError(
+                f"expert visitation must have shape {expected} for these features, got "
+                f"{tuple(demos.visitation.shape)}"
+            )
+        self.expert = demos
+        self.mdp = mdp.replace(initial=demos.start)
+        self.features = features
+        self.model = reward_model
+        self.logger = logger
+        self._scale = float(demos.visitation.sum())  # expected decisions per trajectory
+        cfg = self.config
+        opt_cls: Any = optimizer_class(cfg.optimizer)
+        self.optimizer: torch.optim.Optimizer = opt_cls(self.model.parameters(), lr=cfg.lr)
+        self.planner = SoftValueIteration(
+            self.mdp,
+            temperature=cfg.temperature,
+            tol=cfg.planner_tol,
+            max_iters=cfg.planner_max_iters,
+            gradient=cfg.gradient,
+            warm_start=cfg.warm_start,
+        )
+        self.step = 0
+        self.history: list[dict[str, float]] = []
+        self.converged = False
+
+    # ---------------------------------------------------------------------- pieces
+    def reward(self) -> torch.Tensor:
+        """The current reward r_θ (detached)."""
+        with torch.no_grad():
+            return self.model(self.features)
+
+    def policy(self, reward: torch.Tensor | None = None) -> torch.Tensor:
+        """The policy of the current (or given) reward under this trainer's planner."""
+        r = self.reward() if reward is None else reward.detach()
+        cfg = self.config
+        if cfg.planner == "soft":
+            # Plan from the warm start without moving it, so that resuming stays exact.
+            return soft_value_iteration(
+                self.mdp,
+                r,
+                temperature=cfg.temperature,
+                tol=cfg.planner_tol,
+                max_iters=cfg.planner_max_iters,
+                values=self.planner._values,
+            ).policy
+        plan = value_iteration if cfg.planner == "value_iteration" else policy_iteration
+        return plan(self.mdp, r, tol=cfg.planner_tol).policy
+
+    def _visitation(self, r: torch.Tensor) -> tuple[torch.Tensor, float, dict[str, float]]:
+        """(D, dual objective, planner metrics) at reward r."""
+        cfg = self.config
+        mu = self.expert.visitation
+        if cfg.planner == "soft":
+            r_leaf = r.detach().requires_grad_(True)
+            res = self.planner(r_leaf)
+            v0 = res.values[0] if res.values.ndim == 2 else res.values
+            start_value = self.mdp.initial @ v0
+            (visitation,) = torch.autograd.grad(start_value, r_leaf)
+            info = {
+                "planner/n_iters": float(res.n_iters),
+                "planner/converged": float(res.converged),
+            }
+        else:
+            plan = value_iteration if cfg.planner == "value_iteration" else policy_iteration
+            res = plan(self.mdp, r.detach(), tol=cfg.planner_tol)
+            visitation = state_visitation(self.mdp, res.policy, state_action=r.ndim == 2)
+            v0 = res.values[0] if res.values.ndim == 2 else res.values
+            start_value = self.mdp.initial @ v0
+            info = {
+                "planner/n_iters": float(res.n_iters),
+                "planner/converged": float(res.converged),
+            }
+        objective = float((r.detach() * mu).sum() - start_value.detach())
+        return visitation.detach(), objective, info
+
+    def _penalty(self) -> torch.Tensor:
+        cfg = self.config
+        total = torch.zeros((), dtype=self.mdp.dtype)
+        for p in self.model.parameters():
+            if cfg.l1:
+                total = total + cfg.l1 * p.abs().sum()
+            if cfg.l2:
+                total = total + cfg.l2 * (p**2).sum()
+        return total
+
+    def _diverged(self, what: str) -> TrainingDiverged:
+        last = self.history[-1] if self.history else {}
+        return TrainingDiverged(
+            f"MaxEnt step {self.step}: {what}; the parameters are kept at the last good step; "
+            f"last finite metrics: {last}"
+        )
+
+    def _closure(self, metrics: dict[str, float]) -> Callable[[], float]:
+        def closure() -> float:
+            self.optimizer.zero_grad()
+            r = self.model(self.features)
+            if not bool(torch.isfinite(r.detach()).all()):
+                raise self._diverged("the reward is not finite")
+            visitation, objective, info = self._visitation(r)
+            gap = self.expert.visitation - visitation
+            # −∂L/∂r, scaled by the expected number of decisions so that lr is scale-free.
+            r.backward(-gap / self._scale)
+            penalty = self._penalty()
+            if penalty.requires_grad:
+                penalty.backward()
+            loss = -objective / self._scale + float(penalty)
+            grads = [p.grad for p in self.model.parameters() if p.grad is not None]
+            grad_norm = float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])))
+            if not (math.isfinite(loss) and math.isfinite(grad_norm)):
+                raise self._diverged(f"loss {loss} or gradient norm {grad_norm} is not finite")
+            if self.config.grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
+            if not metrics:  # LBFGS evaluates several times; keep the first (at θ_k)
+                abs_gap = gap.abs()
+                metrics.update(
+                    {
+                        "train/loss": loss,
+                        "train/grad_norm": grad_norm,
+                        "irl/objective": objective,
+                        "irl/visitation_gap_l1": float(abs_gap.sum()),
+                        "irl/visitation_gap_linf": float(abs_gap.max()),
+                        **info,
+                    }
+                )
+            return loss
+
+        return closure
+
+    # ----------------------------------------------------------------------- loop
+    def fit(self) -> MaxEntResult:
+        """Run until the visitation gap ≤ ``tol`` or ``max_steps`` steps in all.
+
+        Raises:
+            TrainingDiverged: a non-finite loss or gradient (parameters stay at the last
+                good step).
+        """
+        while self.step < self.config.max_steps and not self.converged:
+            start = time.perf_counter()
+            metrics: dict[str, float] = {}
+            closure = self._closure(metrics)
+            snapshot = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+            try:
+                self.optimizer.step(closure)
+            except TrainingDiverged:
+                self.model.load_state_dict(snapshot)
+                raise
+            if metrics["irl/visitation_gap_linf"] <= self.config.tol:
+                # θ_k already matched; undo the step taken from it.
+                self.model.load_state_dict(snapshot)
+                self.converged = True
+            else:
+                self.step += 1
+            metrics["time/step_seconds"] = time.perf_counter() - start
+            self.history.append(metrics)
+            if self.logger is not None:
+                self.logger(self.step, metrics)
+        reward = self.reward()
+        return MaxEntResult(
+            reward=reward,
+            policy=self.policy(reward),
+            history=list(self.history),
+            converged=self.converged,
+            n_steps=self.step,
+        )
+
+    # --------------------------------------------------------------------- resume
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume exactly: step, model, optimiser, warm start, history."""
+        return {
+            "step": self.step,
+            "converged": self.converged,
+            "config": asdict(self.config),
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "planner_values": self.planner._values,
+            "history": list(self.history),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict` output (from a trainer built with the same arguments)."""
+        self.step = int(state["step"])
+        self.converged = bool(state["converged"])
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        values = state["planner_values"]
+        self.planner._values = None if values is None else values.to(self.mdp.device)
+        self.history = list(state["history"])
