@@ -330,7 +330,7 @@ class MaxEntIRL:
             penalty = self._penalty()
             if penalty.requires_grad:
                 penalty.backward()
-            loss = -objective / self._scale + float(penalty)
+            loss = -objective / self._scale + float(penalty.detach())
             grads = [p.grad for p in self.model.parameters() if p.grad is not None]
             grad_norm = float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])))
             if not (math.isfinite(loss) and math.isfinite(grad_norm)):

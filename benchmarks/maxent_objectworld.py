@@ -1,0 +1,157 @@
+"""Expected value difference of linear and deep MaxEnt on objectworld versus the number of
+demonstrations (the experiment of Wulfmeier et al. 2015, Fig. 4).
+
+32×32 objectworld, C1 = C2 = 2, γ = 0.9; the expert is soft-optimal for the true reward;
+N demonstrations of 8 decisions from uniform starts. Learning uses the same MDP with horizon
+8 (so that the demonstrations' visitation and the learner's are the same quantity); EVD is
+measured on the infinite-horizon MDP from a uniform start, on the training world and on a
+transfer world (same N and C, new objects). Linear MaxEnt uses the discrete features, deep
+MaxEnt an MLP with two hidden layers on the continuous features.
+
+    python benchmarks/maxent_objectworld.py --seeds 5 --out docs/images/maxent_objectworld.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from torch_irl import (
+    LinearReward,
+    MaxEntConfig,
+    MaxEntIRL,
+    MLPReward,
+    rollout,
+    soft_value_iteration,
+)
+from torch_irl.envs import objectworld
+from torch_irl.metrics import expected_value_difference
+
+
+def transfer_evd(train, test, model, kind):
+    """EVD on another world of the reward model learned on ``train``."""
+    feats = test.info["discrete_features" if kind == "linear" else "continuous_features"]
+    with torch.no_grad():
+        reward = model(feats)
+    return expected_value_difference(test.mdp, test.true_reward, reward)
+
+
+def run(seed: int, n_demos: int, kind: str, steps: int) -> dict[str, float]:
+    gen = torch.Generator().manual_seed(1000 + seed)
+    world = objectworld(32, generator=gen)
+    transfer = objectworld(32, generator=torch.Generator().manual_seed(5000 + seed))
+    expert = soft_value_iteration(world.mdp, world.true_reward).policy
+    demos = rollout(
+        world.mdp, expert, n_demos, max_length=8, generator=torch.Generator().manual_seed(seed)
+    )
+    learn_mdp = world.mdp.replace(horizon=8)
+    if kind == "linear":
+        features = world.info["discrete_features"]
+        model = LinearReward(features.shape[1])
+        cfg = MaxEntConfig(optimizer="adam", lr=0.05, max_steps=steps, tol=1e-3, l1=1e-4)
+    else:
+        features = world.info["continuous_features"]
+        model = MLPReward(
+            features.shape[1], (32, 32), generator=torch.Generator().manual_seed(seed)
+        )
+        cfg = MaxEntConfig(optimizer="adam", lr=0.01, max_steps=steps, tol=1e-3, l2=1e-4)
+    start = time.perf_counter()
+    result = MaxEntIRL(learn_mdp, features, model, demos, config=cfg).fit()
+    seconds = time.perf_counter() - start
+    return {
+        "evd_train": expected_value_difference(world.mdp, world.true_reward, result.reward),
+        "evd_transfer": transfer_evd(world, transfer, model, kind),
+        "steps": float(result.n_steps),
+        "seconds": seconds,
+    }
+
+
+def baseline(seed: int) -> float:
+    """EVD of a policy that ignores the reward (the optimal policy of a zero reward)."""
+    world = objectworld(32, generator=torch.Generator().manual_seed(1000 + seed))
+    return expected_value_difference(
+        world.mdp, world.true_reward, torch.zeros_like(world.true_reward)
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--ns", type=int, nargs="+", default=[8, 16, 32, 64, 128])
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--out", type=Path, default=Path("docs/images/maxent_objectworld.png"))
+    parser.add_argument("--json", type=Path, default=Path("docs/maxent_objectworld.json"))
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    rows = []
+    for kind in ("linear", "deep"):
+        for n in args.ns:
+            for seed in range(args.seeds):
+                r = run(seed, n, kind, args.steps)
+                rows.append({"kind": kind, "n": n, "seed": seed, **r})
+                print(json.dumps(rows[-1]), flush=True)
+    base = [baseline(s) for s in range(args.seeds)]
+    summary = {"rows": rows, "reward_ignoring_evd": base}
+    args.json.write_text(json.dumps(summary, indent=1))
+    plot(rows, base, args.out)
+    table(rows, base)
+
+
+def stats(values):
+    t = torch.tensor(values, dtype=torch.float64)
+    return float(t.mean()), float(t.std()) if len(values) > 1 else 0.0
+
+
+def table(rows, base) -> None:
+    print(f"\nreward-ignoring policy: EVD {stats(base)[0]:.1f} ± {stats(base)[1]:.1f}")
+    print("| N | linear train | deep train | linear transfer | deep transfer |")
+    print("|---:|---:|---:|---:|---:|")
+    for n in sorted({r["n"] for r in rows}):
+        cells = []
+        for key in ("evd_train", "evd_transfer"):
+            for kind in ("linear", "deep"):
+                m, s = stats([r[key] for r in rows if r["n"] == n and r["kind"] == kind])
+                cells.append(f"{m:.1f} ± {s:.1f}")
+        print(f"| {n} | {cells[0]} | {cells[1]} | {cells[2]} | {cells[3]} |")
+
+
+def plot(rows, base, out: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 3.6), dpi=100)
+    FigureCanvasAgg(fig)
+    ns = sorted({r["n"] for r in rows})
+    for i, (key, title) in enumerate(
+        (("evd_train", "training worlds"), ("evd_transfer", "transfer worlds"))
+    ):
+        ax = fig.add_subplot(1, 2, i + 1)
+        for kind, colour in (("linear", "tab:blue"), ("deep", "tab:red")):
+            ms = [stats([r[key] for r in rows if r["n"] == n and r["kind"] == kind]) for n in ns]
+            mean = [m for m, _ in ms]
+            std = [s for _, s in ms]
+            label = (
+                "MaxEnt (linear, discrete features)"
+                if kind == "linear"
+                else "deep MaxEnt (MLP 32-32)"
+            )
+            ax.errorbar(ns, mean, yerr=std, marker="o", capsize=3, color=colour, label=label)
+        ax.axhline(stats(base)[0], color="grey", linestyle="--", label="reward-ignoring policy")
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("number of demonstrations N")
+        ax.set_ylabel("expected value difference")
+        ax.set_title(f"objectworld 32x32, {title}", fontsize=10)
+        ax.set_ylim(bottom=0)
+        if i == 0:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+
+
+if __name__ == "__main__":
+    main()
