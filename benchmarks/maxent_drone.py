@@ -20,7 +20,7 @@ import torch
 
 from torch_irl import LinearReward, MaxEntConfig, MaxEntIRL, policy_iteration, rollout
 from torch_irl.envs import drone_world
-from torch_irl.metrics import policy_agreement, success_rate
+from torch_irl.metrics import SuccessStats, policy_agreement, success_rate
 
 
 def run(seed: int, n_demos: int, steps: int, temperature: float) -> dict[str, float]:
@@ -37,8 +37,8 @@ def run(seed: int, n_demos: int, steps: int, temperature: float) -> dict[str, fl
     result = MaxEntIRL(learn, world.features, model, demos, config=cfg).fit()
     seconds = time.perf_counter() - start
 
-    def rate(policy: torch.Tensor) -> float:
-        stats = success_rate(
+    def rate(policy: torch.Tensor) -> SuccessStats:
+        return success_rate(
             world.mdp,
             policy,
             n_episodes=2000,
@@ -46,12 +46,16 @@ def run(seed: int, n_demos: int, steps: int, temperature: float) -> dict[str, fl
             generator=torch.Generator().manual_seed(7),
             failure=world.info["failure"],
         )
-        return stats.success_rate
 
+    ex, le = rate(expert), rate(result.policy)
     return {
         "seed": seed,
-        "expert_success": rate(expert),
-        "learned_success": rate(result.policy),
+        "expert_success": ex.success_rate,
+        "learned_success": le.success_rate,
+        "expert_length": ex.mean_length,
+        "learned_length": le.mean_length,
+        "expert_failures": ex.mean_failures,
+        "learned_failures": le.mean_failures,
         "agreement": policy_agreement(result.policy, expert, mdp=world.mdp),
         "samples": float(demos.lengths.sum()),
         "steps": float(result.n_steps),
@@ -72,11 +76,16 @@ def main() -> None:
     rows = [run(s, args.demos, args.steps, args.temperature) for s in range(args.seeds)]
     for row in rows:
         print(json.dumps(row))
-    print("| map seed | expert success | MaxEnt success | action agreement | demo samples |")
-    print("|---:|---:|---:|---:|---:|")
+    print(
+        "| map seed | success (expert / MaxEnt) | steps per episode | crashes + hits per episode "
+        "| action agreement | demo samples |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(
-            f"| {r['seed']} | {100 * r['expert_success']:.1f}% | {100 * r['learned_success']:.1f}% "
+            f"| {r['seed']} | {100 * r['expert_success']:.1f}% / {100 * r['learned_success']:.1f}% "
+            f"| {r['expert_length']:.1f} / {r['learned_length']:.1f} "
+            f"| {r['expert_failures']:.3f} / {r['learned_failures']:.3f} "
             f"| {100 * r['agreement']:.1f}% | {int(r['samples'])} |"
         )
 

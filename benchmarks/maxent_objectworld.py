@@ -6,7 +6,7 @@ N demonstrations of 8 decisions from uniform starts. Learning uses the same MDP 
 8 (so that the demonstrations' visitation and the learner's are the same quantity); EVD is
 measured on the infinite-horizon MDP from a uniform start, on the training world and on a
 transfer world (same N and C, new objects). Linear MaxEnt uses the discrete features, deep
-MaxEnt an MLP with two hidden layers on the continuous features.
+MaxEnt an MLP with two hidden layers on the continuous features scaled to [0, 1].
 
     python benchmarks/maxent_objectworld.py --seeds 5 --out docs/images/maxent_objectworld.png
 """
@@ -32,9 +32,17 @@ from torch_irl.envs import objectworld
 from torch_irl.metrics import expected_value_difference
 
 
-def transfer_evd(train, test, model, kind):
-    """EVD on another world of the reward model learned on ``train``."""
-    feats = test.info["discrete_features" if kind == "linear" else "continuous_features"]
+def features_of(world, kind: str) -> torch.Tensor:
+    """Discrete indicators for linear MaxEnt; continuous distances scaled to [0, 1] by √2·N
+    (their largest value) for the MLP."""
+    if kind == "linear":
+        return world.info["discrete_features"]
+    return world.info["continuous_features"] / (2**0.5 * 32)
+
+
+def transfer_evd(test, model, kind):
+    """EVD on another world of a learned reward model."""
+    feats = features_of(test, kind)
     with torch.no_grad():
         reward = model(feats)
     return expected_value_difference(test.mdp, test.true_reward, reward)
@@ -50,11 +58,11 @@ def run(seed: int, n_demos: int, kind: str, steps: int) -> dict[str, float]:
     )
     learn_mdp = world.mdp.replace(horizon=8)
     if kind == "linear":
-        features = world.info["discrete_features"]
+        features = features_of(world, kind)
         model = LinearReward(features.shape[1])
         cfg = MaxEntConfig(optimizer="adam", lr=0.05, max_steps=steps, tol=1e-3, l1=1e-4)
     else:
-        features = world.info["continuous_features"]
+        features = features_of(world, kind)
         model = MLPReward(
             features.shape[1], (32, 32), generator=torch.Generator().manual_seed(seed)
         )
@@ -64,7 +72,7 @@ def run(seed: int, n_demos: int, kind: str, steps: int) -> dict[str, float]:
     seconds = time.perf_counter() - start
     return {
         "evd_train": expected_value_difference(world.mdp, world.true_reward, result.reward),
-        "evd_transfer": transfer_evd(world, transfer, model, kind),
+        "evd_transfer": transfer_evd(transfer, model, kind),
         "steps": float(result.n_steps),
         "seconds": seconds,
     }

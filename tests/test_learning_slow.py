@@ -1,0 +1,86 @@
+"""Slow learning checks (run by CI after the default suite): MaxEnt on objectworld and on the
+drone world, smaller than the benchmarks in benchmarks/."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torch_irl import (
+    LinearReward,
+    MaxEntConfig,
+    MaxEntIRL,
+    MLPReward,
+    policy_iteration,
+    rollout,
+    soft_value_iteration,
+)
+from torch_irl.envs import drone_world, objectworld
+from torch_irl.metrics import expected_value_difference, success_rate
+
+pytestmark = pytest.mark.slow
+
+
+def test_deep_maxent_beats_linear_on_objectworld():
+    world = objectworld(16, generator=torch.Generator().manual_seed(1000))
+    expert = soft_value_iteration(world.mdp, world.true_reward).policy
+    demos = rollout(world.mdp, expert, 64, max_length=8, generator=torch.Generator().manual_seed(0))
+    learn = world.mdp.replace(horizon=8)
+    ignoring = expected_value_difference(
+        world.mdp, world.true_reward, torch.zeros_like(world.true_reward)
+    )
+    discrete = world.info["discrete_features"]
+    linear = MaxEntIRL(
+        learn,
+        discrete,
+        LinearReward(discrete.shape[1]),
+        demos,
+        config=MaxEntConfig(lr=0.05, max_steps=400, tol=1e-3, l1=1e-4),
+    ).fit()
+    continuous = world.info["continuous_features"] / (2**0.5 * 16)
+    deep = MaxEntIRL(
+        learn,
+        continuous,
+        MLPReward(4, (32, 32), generator=torch.Generator().manual_seed(0)),
+        demos,
+        config=MaxEntConfig(lr=0.01, max_steps=400, tol=1e-3, l2=1e-4),
+    ).fit()
+    evd_linear = expected_value_difference(world.mdp, world.true_reward, linear.reward)
+    evd_deep = expected_value_difference(world.mdp, world.true_reward, deep.reward)
+    assert evd_deep < evd_linear < 0.6 * ignoring
+    assert evd_deep < 0.3 * ignoring
+
+
+def test_maxent_recovers_the_drone_experts_success_rate():
+    world = drone_world(
+        layout=[
+            "....S.....",
+            ".T....T..D",
+            "...T......",
+            "P....S..T.",
+            "..T.....B.",
+        ]
+    )
+    expert = policy_iteration(world.mdp, world.true_reward).policy
+    demos = rollout(
+        world.mdp, expert, 300, max_length=200, generator=torch.Generator().manual_seed(0)
+    )
+    model = LinearReward(world.features.shape[1], bias=True)
+    result = MaxEntIRL(
+        world.mdp.replace(discount=0.98),
+        world.features,
+        model,
+        demos,
+        config=MaxEntConfig(lr=0.05, max_steps=200, tol=1e-3),
+    ).fit()
+
+    def rate(policy):
+        return success_rate(
+            world.mdp,
+            policy,
+            n_episodes=2000,
+            max_length=100,
+            generator=torch.Generator().manual_seed(1),
+        ).success_rate
+
+    assert rate(result.policy) >= rate(expert) - 0.03
