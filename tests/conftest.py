@@ -22,3 +22,16 @@ def to_tabular(m: DenseMDP, *, horizon: int | None = None, dtype=torch.float64) 
 
 def as_numpy(t: torch.Tensor) -> np.ndarray:
     return t.detach().cpu().numpy()
+
+
+def dense_of(mdp: TabularMDP, reward: torch.Tensor) -> DenseMDP:
+    """The oracles' dense view of a torch_irl MDP and an (S,) or (S, A) reward."""
+    r = reward if reward.ndim == 2 else reward[:, None].expand(-1, mdp.n_actions)
+    return DenseMDP(
+        as_numpy(mdp.to_dense()),
+        as_numpy(r),
+        as_numpy(mdp.initial),
+        mdp.discount,
+        as_numpy(mdp.terminal),
+        as_numpy(mdp.allowed),
+    )

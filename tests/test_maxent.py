@@ -8,8 +8,8 @@ import io
 import numpy as np
 import pytest
 import torch
-from conftest import as_numpy
-from oracles import DenseMDP, discounted_occupancy
+from conftest import as_numpy, dense_of
+from oracles import discounted_occupancy
 
 from torch_irl import (
     Demonstrations,
@@ -25,18 +25,6 @@ from torch_irl import (
 )
 from torch_irl.envs import gridworld, random_mdp
 from torch_irl.trainers import TrainingDiverged
-
-
-def _dense(mdp, reward) -> DenseMDP:
-    r = reward if reward.ndim == 2 else reward[:, None].expand(-1, mdp.n_actions)
-    return DenseMDP(
-        as_numpy(mdp.to_dense()),
-        as_numpy(r),
-        as_numpy(mdp.initial),
-        mdp.discount,
-        as_numpy(mdp.terminal),
-        as_numpy(mdp.allowed),
-    )
 
 
 def _demos(mdp, n=40, seed=0):
@@ -68,7 +56,7 @@ def test_one_sgd_step_is_the_feature_expectation_difference(state_action):
             f_tilde += mdp.discount**t * (f[s, a] if state_action else f[s])
     f_tilde /= demos.n_trajectories
     p0 = np.bincount(demos.states[:, 0].numpy(), minlength=8) / demos.n_trajectories
-    m = _dense(mdp, torch.zeros(8, dtype=torch.float64))
+    m = dense_of(mdp, torch.zeros(8, dtype=torch.float64))
     uniform = np.full((8, 3), 1 / 3)
     d = discounted_occupancy(m, uniform, p0)
     expected_f = np.einsum("sa,saf->f", d[:, None] * uniform, f) if state_action else d @ f
@@ -88,7 +76,7 @@ def test_classic_mode_step_uses_the_greedy_policy_visitation():
     trainer.fit()
     p0 = torch.tensor([0.5, 0, 0, 0.5, 0, 0], dtype=torch.float64)
     greedy = value_iteration(mdp.replace(initial=p0), theta0).policy
-    m = _dense(mdp, theta0)
+    m = dense_of(mdp, theta0)
     d = discounted_occupancy(m, as_numpy(greedy), as_numpy(p0))
     mu = as_numpy(demos.visitation(mdp))
     step = as_numpy(trainer.model.weight.detach() - theta0)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from conftest import as_numpy
-from oracles import DenseMDP, evaluate
+from conftest import as_numpy, dense_of
+from oracles import evaluate
 
 from torch_irl import Demonstrations, soft_value_iteration, value_iteration
 from torch_irl.envs import drone_world, gridworld, random_mdp
@@ -21,25 +21,13 @@ from torch_irl.metrics import (
 )
 
 
-def _dense(mdp, reward):
-    r = reward if reward.ndim == 2 else reward[:, None].expand(-1, mdp.n_actions)
-    return DenseMDP(
-        as_numpy(mdp.to_dense()),
-        as_numpy(r),
-        as_numpy(mdp.initial),
-        mdp.discount,
-        as_numpy(mdp.terminal),
-        as_numpy(mdp.allowed),
-    )
-
-
 def test_evd_against_an_independent_evaluation():
     world = random_mdp(9, 3, 3, discount=0.9)
     mdp, true = world.mdp, world.true_reward
     assert expected_value_difference(mdp, true, true) == pytest.approx(0.0, abs=1e-9)
     assert expected_value_difference(mdp, true, 3 * true + 1) == pytest.approx(0.0, abs=1e-9)
     learned = torch.randn(9, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
-    m = _dense(mdp, true)
+    m = dense_of(mdp, true)
     best = evaluate(m, as_numpy(value_iteration(mdp, true).policy))
     mine = evaluate(m, as_numpy(value_iteration(mdp, learned).policy))
     expected = float(np.mean(best - mine))  # uniform start

@@ -280,23 +280,14 @@ class MaxEntIRL:
         if cfg.planner == "soft":
             r_leaf = r.detach().requires_grad_(True)
             res = self.planner(r_leaf)
-            v0 = res.values[0] if res.values.ndim == 2 else res.values
-            start_value = self.mdp.initial @ v0
+            start_value = self.mdp.initial @ (res.values[0] if res.values.ndim == 2 else res.values)
             (visitation,) = torch.autograd.grad(start_value, r_leaf)
-            info = {
-                "planner/n_iters": float(res.n_iters),
-                "planner/converged": float(res.converged),
-            }
         else:
             plan = value_iteration if cfg.planner == "value_iteration" else policy_iteration
             res = plan(self.mdp, r.detach(), tol=cfg.planner_tol)
             visitation = state_visitation(self.mdp, res.policy, state_action=r.ndim == 2)
-            v0 = res.values[0] if res.values.ndim == 2 else res.values
-            start_value = self.mdp.initial @ v0
-            info = {
-                "planner/n_iters": float(res.n_iters),
-                "planner/converged": float(res.converged),
-            }
+            start_value = self.mdp.initial @ (res.values[0] if res.values.ndim == 2 else res.values)
+        info = {"planner/n_iters": float(res.n_iters), "planner/converged": float(res.converged)}
         objective = float((r.detach() * mu).sum() - start_value.detach())
         return visitation.detach(), objective, info
 
