@@ -16,9 +16,9 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-## The main job: an end-to-end planning example (exact and soft planners, gradients).
+## The main job: MaxEnt IRL on a gridworld from a shipped config, end to end (writes runs/...).
 run: $(STAMP)
-	$(BIN)/python examples/plan_gridworld.py
+	$(BIN)/python train.py configs/gridworld_maxent.yaml
 
 ## The test command: lint, format check, type check and the default test suite.
 test: lint typecheck pytest

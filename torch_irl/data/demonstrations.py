@@ -11,13 +11,13 @@ a policy converge to its visitation:
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from torch_irl.files import atomic_write
 from torch_irl.mdp import TabularMDP
 
 __all__ = ["FORMAT_VERSION", "Demonstrations"]
@@ -238,21 +238,16 @@ class Demonstrations:
     # --------------------------------------------------------------------- files
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the documented ``.npz`` format, atomically (temp file + rename)."""
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(
-                    f,
-                    format_version=np.int64(FORMAT_VERSION),
-                    states=self.states.numpy(),
-                    actions=self.actions.numpy(),
-                    lengths=self.lengths.numpy(),
-                )
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write(
+            path,
+            lambda f: np.savez(
+                f,
+                format_version=np.int64(FORMAT_VERSION),
+                states=self.states.numpy(),
+                actions=self.actions.numpy(),
+                lengths=self.lengths.numpy(),
+            ),
+        )
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], *, mdp: TabularMDP | None = None) -> Demonstrations:

@@ -345,14 +345,23 @@ class MaxEntIRL:
         return closure
 
     # ----------------------------------------------------------------------- loop
-    def fit(self) -> MaxEntResult:
+    def fit(self, steps: int | None = None) -> MaxEntResult:
         """Run until the visitation gap ≤ ``tol`` or ``max_steps`` steps in all.
+
+        Args:
+            steps: take at most this many more steps now (a later call continues), e.g. to
+                write a checkpoint between chunks.
 
         Raises:
             TrainingDiverged: a non-finite loss or gradient (parameters stay at the last
                 good step).
         """
-        while self.step < self.config.max_steps and not self.converged:
+        stop = (
+            self.config.max_steps
+            if steps is None
+            else min(self.config.max_steps, self.step + steps)
+        )
+        while self.step < stop and not self.converged:
             start = time.perf_counter()
             metrics: dict[str, float] = {}
             closure = self._closure(metrics)
@@ -380,6 +389,11 @@ class MaxEntIRL:
             converged=self.converged,
             n_steps=self.step,
         )
+
+    @property
+    def done(self) -> bool:
+        """Converged, or out of steps."""
+        return self.converged or self.step >= self.config.max_steps
 
     # --------------------------------------------------------------------- resume
     def state_dict(self) -> dict[str, Any]:

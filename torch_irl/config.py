@@ -1,0 +1,498 @@
+"""Experiment configuration: strict YAML → typed, frozen dataclasses.
+
+This is the edge of the library: nothing below ``config`` and ``experiment`` reads a config.
+Every key is checked: an unknown key is an error listing the valid keys and the closest match,
+a value of the wrong type or out of range is an error naming the file and the key path
+(``trainer.lr``), and overrides from the command line (``--set trainer.lr=0.1``) go through the
+same checks. A trainer's hyper-parameters are declared once, in its own config dataclass,
+which the trainer registry names; a world's parameters are the keyword arguments of its
+builder function.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import inspect
+import types
+import typing
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+import yaml
+
+from torch_irl.envs import drone_world, gridworld, objectworld, random_mdp
+from torch_irl.trainers.registry import TRAINERS
+
+__all__ = [
+    "WORLD_BUILDERS",
+    "ConfigError",
+    "EvaluationConfig",
+    "ExperimentConfig",
+    "ExpertConfig",
+    "FeaturesConfig",
+    "LearnerConfig",
+    "LoggingConfig",
+    "RewardConfig",
+    "TrainerSection",
+    "WorldConfig",
+    "apply_overrides",
+    "config_to_dict",
+    "load_config",
+    "parse_config",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration problem, with the file and key path in its message."""
+
+
+# ------------------------------------------------------------------------------ schema
+#: World kinds and the builder whose keyword arguments are their keys. ``gymnasium`` and
+#: ``file`` have fixed keys (see :class:`WorldConfig`).
+WORLD_BUILDERS: dict[str, Callable[..., Any]] = {
+    "gridworld": gridworld,
+    "objectworld": objectworld,
+    "drone": drone_world,
+    "random": random_mdp,
+}
+#: Builder arguments that a config does not set (the experiment passes them).
+_INTERNAL_ARGS = {"dtype", "generator", "objects"}
+_FIXED_WORLD_KEYS: dict[str, dict[str, Any]] = {
+    "gymnasium": {"id": str, "kwargs": dict[str, Any], "discount": float, "horizon": int | None},
+    "file": {"path": str},
+}
+_WORLD_DEFAULTS: dict[str, dict[str, Any]] = {
+    "gymnasium": {"kwargs": {}, "discount": 0.99, "horizon": None},
+    "file": {},
+}
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The world (section ``world``).
+
+    Attributes:
+        kind: ``gridworld``, ``objectworld``, ``drone``, ``random``, ``gymnasium`` or ``file``.
+        params: the other keys of the section: the keyword arguments of the world's builder
+            (``torch_irl.envs.gridworld`` etc.; see docs/worlds/), for ``gymnasium`` ``id``,
+            ``kwargs``, ``discount``, ``horizon``, for ``file`` ``path`` (a world ``.npz``,
+            relative to the config file).
+    """
+
+    kind: Literal["gridworld", "objectworld", "drone", "random", "gymnasium", "file"] = "gridworld"
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """How the learner's MDP differs from the world's (section ``learner``).
+
+    Attributes:
+        discount: the discount the learner plans and counts visitation with (None: the
+            world's).
+        horizon: the learner's horizon, e.g. the demonstrations' length (None: the world's;
+            0: infinite).
+    """
+
+    discount: float | None = None
+    horizon: int | None = None
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """The expert and its demonstrations (section ``expert``).
+
+    Attributes:
+        policy: ``optimal`` (value iteration on the true reward) or ``soft`` (soft-optimal).
+        temperature: τ of the soft expert.
+        n_demos: number of demonstrations to sample.
+        max_length: decisions per demonstration (None: the world's horizon, else 100).
+        demos_file: load demonstrations from this ``.npz`` (relative to the config file)
+            instead of sampling.
+        validation_fraction: share of the demonstrations held out for evaluation (0: none).
+    """
+
+    policy: Literal["optimal", "soft"] = "soft"
+    temperature: float = 1.0
+    n_demos: int = 64
+    max_length: int | None = None
+    demos_file: str | None = None
+    validation_fraction: float = 0.2
+
+
+@dataclass(frozen=True)
+class FeaturesConfig:
+    """The features the reward model reads (section ``features``).
+
+    Attributes:
+        kind: ``default`` (the world's), ``one_hot``, ``state_action_one_hot``,
+            ``coordinates``, ``continuous`` or ``discrete`` (objectworld distances).
+        normalize: scale every feature column to [0, 1].
+    """
+
+    kind: Literal[
+        "default", "one_hot", "state_action_one_hot", "coordinates", "continuous", "discrete"
+    ] = "default"
+    normalize: bool = False
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """The reward model (section ``reward``).
+
+    Attributes:
+        model: ``linear`` (θᵀφ) or ``mlp``.
+        bias: linear: learn a constant too.
+        init_scale: linear: standard deviation of the initial θ (0: zeros).
+        hidden_sizes: mlp: widths of the hidden layers.
+        activation: mlp: ``relu``, ``tanh``, ``elu`` or ``softplus``.
+    """
+
+    model: Literal["linear", "mlp"] = "linear"
+    bias: bool = False
+    init_scale: float = 0.0
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    activation: Literal["relu", "tanh", "elu", "softplus"] = "relu"
+
+
+@dataclass(frozen=True)
+class TrainerSection:
+    """The trainer (section ``trainer``).
+
+    Attributes:
+        name: a registered trainer (``maxent``).
+        config: its hyper-parameters: the other keys of the section, checked against the
+            trainer's config dataclass (``MaxEntConfig`` for ``maxent``).
+    """
+
+    name: str = "maxent"
+    config: Any = None
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """Final evaluation (section ``evaluation``).
+
+    Attributes:
+        n_episodes: episodes sampled for the success rate and expected return estimates.
+        max_length: step limit of those episodes.
+        temperature: τ of the soft expected value difference.
+    """
+
+    n_episodes: int = 1000
+    max_length: int = 200
+    temperature: float = 1.0
+
+
+@dataclass(frozen=True)
+class LoggingConfig:
+    """Outputs (section ``logging``).
+
+    Attributes:
+        tensorboard: write TensorBoard events.
+        checkpoint_every: write ``checkpoint.pt`` every this many steps (and at the end).
+        image_every: log reward and policy images every this many steps (0: at the end).
+        histogram_every: log parameter histograms every this many steps (0: never).
+        progress: show a progress bar when the output is a terminal.
+    """
+
+    tensorboard: bool = True
+    checkpoint_every: int = 25
+    image_every: int = 0
+    histogram_every: int = 25
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """A whole run.
+
+    Attributes:
+        name: the run's name (default: the config file's stem).
+        seed: seeds the world, the demonstrations, the model and evaluation.
+        device: ``cpu`` or ``cuda``.
+        dtype: ``float64`` or ``float32``.
+        world, learner, expert, features, reward, trainer, evaluation, logging: the sections.
+        source: where the config was read from (not a key).
+    """
+
+    name: str = "run"
+    seed: int = 0
+    device: str = "cpu"
+    dtype: Literal["float64", "float32"] = "float64"
+    world: WorldConfig = field(default_factory=WorldConfig)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    features: FeaturesConfig = field(default_factory=FeaturesConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    trainer: TrainerSection = field(default_factory=TrainerSection)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    source: str = field(default="<dict>", compare=False)
+
+
+_SECTIONS = {
+    "learner": LearnerConfig,
+    "expert": ExpertConfig,
+    "features": FeaturesConfig,
+    "reward": RewardConfig,
+    "evaluation": EvaluationConfig,
+    "logging": LoggingConfig,
+}
+_TOP_KEYS = ["name", "seed", "device", "dtype", "world", *_SECTIONS, "trainer"]
+
+
+# ---------------------------------------------------------------------------- checking
+def _type_name(annotation: Any) -> str:
+    text = getattr(annotation, "__name__", None) if not typing.get_args(annotation) else None
+    return text or str(annotation).replace("typing.", "").replace("collections.abc.", "")
+
+
+def _coerce(value: Any, annotation: Any, where: str) -> Any:
+    """Check ``value`` against a type annotation; return it converted (lists → tuples, ...)."""
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if annotation is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for option in (a for a in args if a is not type(None)):
+            try:
+                return _coerce(value, option, where)
+            except ConfigError as err:
+                errors.append(str(err))
+        raise ConfigError(f"{where}: expected {_type_name(annotation)}, got {value!r}")
+    if origin is Literal:
+        if value not in args:
+            choices = ", ".join(repr(a) for a in args)
+            close = difflib.get_close_matches(str(value), [str(a) for a in args], n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"{where}: {value!r} is not one of {choices}{hint}")
+        return value
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if annotation is torch.Tensor:
+        try:
+            return torch.tensor(value, dtype=torch.float64)
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"{where}: expected a nested list of numbers, got {value!r}") from err
+    if origin in (list, tuple, Sequence) or annotation in (list, tuple):
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ConfigError(f"{where}: expected {len(args)} items, got {len(value)}")
+            return tuple(
+                _coerce(v, a, f"{where}[{i}]")
+                for i, (v, a) in enumerate(zip(value, args, strict=True))
+            )
+        item = args[0] if args else Any
+        items = [_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
+        return tuple(items) if origin is tuple else items
+    if origin in (dict, Mapping) or annotation is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+        return dict(value)
+    raise ConfigError(f"{where}: cannot check values of type {_type_name(annotation)}")
+
+
+def _check_keys(data: Mapping[str, Any], valid: Sequence[str], where: str) -> None:
+    for key in data:
+        if key not in valid:
+            close = difflib.get_close_matches(str(key), valid, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            path = f"{where}.{key}" if where else str(key)
+            raise ConfigError(f"{path}: unknown key{hint} (valid keys: {', '.join(valid)})")
+
+
+def _mapping(value: Any, where: str) -> Mapping[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: expected a mapping of keys, got {value!r}")
+    return value
+
+
+def _dataclass_from(cls: type, data: Mapping[str, Any], where: str) -> Any:
+    """Build a frozen dataclass from a mapping, checking keys, types and __post_init__."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    _check_keys(data, list(fields), where)
+    hints = typing.get_type_hints(cls)
+    values = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in data.items()}
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{where}: {err}") from err
+
+
+def _world_keys(kind: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(annotations, defaults) of a world kind's keys."""
+    if kind in _FIXED_WORLD_KEYS:
+        return _FIXED_WORLD_KEYS[kind], _WORLD_DEFAULTS[kind]
+    builder = WORLD_BUILDERS[kind]
+    hints = typing.get_type_hints(builder)
+    sig = inspect.signature(builder)
+    keys = {n: hints[n] for n in sig.parameters if n not in _INTERNAL_ARGS}
+    defaults = {
+        n: p.default
+        for n, p in sig.parameters.items()
+        if n in keys and p.default is not inspect.Parameter.empty
+    }
+    return keys, defaults
+
+
+def _world_from(data: Mapping[str, Any]) -> WorldConfig:
+    data = dict(data)
+    kind = _coerce(
+        data.pop("kind", "gridworld"), typing.get_type_hints(WorldConfig)["kind"], "world.kind"
+    )
+    keys, defaults = _world_keys(kind)
+    _check_keys(data, ["kind", *keys], "world")
+    missing = [k for k in keys if k not in data and k not in defaults]
+    if missing:
+        raise ConfigError(f"world: {kind} needs key(s) {', '.join(missing)}")
+    params = {k: _coerce(v, keys[k], f"world.{k}") for k, v in data.items()}
+    return WorldConfig(kind=kind, params={**defaults, **params})
+
+
+def _trainer_from(data: Mapping[str, Any]) -> TrainerSection:
+    data = dict(data)
+    name = data.pop("name", "maxent")
+    if name not in TRAINERS:
+        close = difflib.get_close_matches(str(name), list(TRAINERS), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(
+            f"trainer.name: unknown trainer {name!r}{hint}; registered: {', '.join(TRAINERS)}"
+        )
+    config = _dataclass_from(TRAINERS[name].config, data, "trainer")
+    return TrainerSection(name=name, config=config)
+
+
+def parse_config(data: Mapping[str, Any] | None, *, source: str = "<dict>") -> ExperimentConfig:
+    """Check a config mapping (as read from YAML) and return the typed config.
+
+    Raises:
+        ConfigError: the first problem found, prefixed by ``source`` and the key path.
+    """
+    try:
+        data = _mapping(data, "config")
+        _check_keys(data, _TOP_KEYS, "")
+        hints = typing.get_type_hints(ExperimentConfig)
+        top = {
+            k: _coerce(data[k], hints[k], k)
+            for k in ("name", "seed", "device", "dtype")
+            if k in data
+        }
+        sections = {
+            name: _dataclass_from(cls, _mapping(data.get(name), name), name)
+            for name, cls in _SECTIONS.items()
+        }
+        world = _world_from(_mapping(data.get("world"), "world"))
+        trainer = _trainer_from(_mapping(data.get("trainer"), "trainer"))
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from None
+    if "name" not in top:
+        top["name"] = Path(source).stem if source != "<dict>" else "run"
+    return ExperimentConfig(**top, world=world, trainer=trainer, source=source, **sections)
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Apply ``key.path=value`` overrides (values parsed as YAML) to a raw config mapping.
+
+    Raises:
+        ConfigError: an override without ``=``, an empty key, or a path through a non-mapping.
+    """
+    out = yaml.safe_load(yaml.safe_dump(data)) or {}
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected key.path=value")
+        parts = key.strip().split(".")
+        node = out
+        for i, part in enumerate(parts[:-1]):
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"--set {key}: {'.'.join(parts[: i + 1])} is not a section")
+            node = child
+        try:
+            node[parts[-1]] = yaml.safe_load(text)
+        except yaml.YAMLError as err:
+            raise ConfigError(
+                f"--set {key}: the value {text!r} is not valid YAML ({err})"
+            ) from None
+    return out
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML mapping.
+
+    Raises:
+        ConfigError: a missing file, invalid YAML (with its line number), or not a mapping.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark
+        line = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown line"
+        raise ConfigError(f"{path}: invalid YAML at {line}: {err.problem}") from None
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: invalid YAML: {err}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of sections")
+    return data
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentConfig:
+    """Read, override and check a YAML config file.
+
+    Raises:
+        ConfigError: naming the file (or ``--set``) and the key path.
+    """
+    data = apply_overrides(read_yaml(path), overrides)
+    return parse_config(data, source=str(path))
+
+
+def config_to_dict(config: ExperimentConfig) -> dict[str, Any]:
+    """The resolved config (every key, defaults filled) as plain YAML-able data."""
+
+    def plain(value: Any) -> Any:
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, Mapping):
+            return {k: plain(v) for k, v in value.items()}
+        if isinstance(value, tuple | list):
+            return [plain(v) for v in value]
+        if isinstance(value, torch.Tensor):
+            return value.tolist()
+        return value
+
+    out = {k: plain(getattr(config, k)) for k in ("name", "seed", "device", "dtype")}
+    out["world"] = {"kind": config.world.kind, **plain(config.world.params)}
+    for name in _SECTIONS:
+        out[name] = plain(getattr(config, name))
+    out["trainer"] = {"name": config.trainer.name, **plain(config.trainer.config)}
+    return out

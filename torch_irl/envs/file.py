@@ -1,0 +1,111 @@
+"""A user's own world as an ``.npz`` file (format documented in docs/worlds/file.md)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from torch_irl.envs.world import World
+from torch_irl.features import one_hot_features
+from torch_irl.files import atomic_write
+from torch_irl.mdp import TabularMDP
+
+__all__ = ["WORLD_FORMAT_VERSION", "load_world", "save_world"]
+
+#: Version written to and expected in world files.
+WORLD_FORMAT_VERSION = 1
+
+
+def save_world(world: World, path: str | os.PathLike[str]) -> None:
+    """Write a world in the sparse form of the documented format (atomically)."""
+    mdp = world.mdp
+    arrays: dict[str, Any] = {
+        "format_version": np.int64(WORLD_FORMAT_VERSION),
+        "next_state": mdp.next_state.cpu().numpy(),
+        "prob": mdp.prob.cpu().numpy(),
+        "initial": mdp.initial.cpu().numpy(),
+        "discount": np.float64(mdp.discount),
+        "horizon": np.int64(0 if mdp.horizon is None else mdp.horizon),
+        "terminal": mdp.terminal.cpu().numpy(),
+        "allowed": mdp.allowed.cpu().numpy(),
+        "features": world.features.cpu().numpy(),
+        "true_reward": world.true_reward.cpu().numpy(),
+    }
+    atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def load_world(path: str | os.PathLike[str], *, dtype: torch.dtype = torch.float64) -> World:
+    """Read a world ``.npz``: dense ``transitions`` (S, A, S) or sparse ``next_state`` and
+    ``prob`` (S, A, K); ``initial``; ``discount``; optional ``horizon`` (0 or absent:
+    infinite), ``terminal``, ``allowed``, ``features`` (default one-hot) and ``true_reward``
+    (default zeros).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: a missing or malformed array, named with the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no world file {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            a = {k: data[k] for k in data.files}
+    except Exception as err:
+        raise ValueError(f"{path}: not a readable .npz file ({err})") from err
+    try:
+        version = int(a.get("format_version", WORLD_FORMAT_VERSION))
+        if version != WORLD_FORMAT_VERSION:
+            raise ValueError(f"format_version {version}, expected {WORLD_FORMAT_VERSION}")
+        for key in ("initial", "discount"):
+            if key not in a:
+                raise ValueError(f"missing array {key!r}")
+        dense = "transitions" in a
+        if dense == ("next_state" in a or "prob" in a):
+            raise ValueError(
+                "give either 'transitions' (dense) or 'next_state' and 'prob' (sparse)"
+            )
+        horizon = int(a["horizon"]) if "horizon" in a else 0
+        masks = {
+            k: torch.from_numpy(np.asarray(a[k])).to(torch.bool)
+            for k in ("terminal", "allowed")
+            if k in a
+        }
+        for k in masks:
+            if a[k].dtype != np.bool_:
+                raise ValueError(f"{k} must be a bool array, got {a[k].dtype}")
+        kwargs = dict(discount=float(a["discount"]), horizon=horizon or None, **masks)
+        initial = torch.from_numpy(np.asarray(a["initial"], dtype=np.float64)).to(dtype)
+        if dense:
+            P = torch.from_numpy(np.asarray(a["transitions"], dtype=np.float64)).to(dtype)
+            mdp = TabularMDP.from_dense(P, initial, **kwargs)  # type: ignore[arg-type]
+        else:
+            if "next_state" not in a or "prob" not in a:
+                raise ValueError("the sparse form needs both 'next_state' and 'prob'")
+            if not np.issubdtype(a["next_state"].dtype, np.integer):
+                raise ValueError(f"next_state must be integers, got {a['next_state'].dtype}")
+            ns = torch.from_numpy(np.asarray(a["next_state"])).to(torch.int64)
+            pr = torch.from_numpy(np.asarray(a["prob"], dtype=np.float64)).to(dtype)
+            mdp = TabularMDP(ns, pr, initial, **kwargs)  # type: ignore[arg-type]
+        n = mdp.n_states
+        features = (
+            torch.from_numpy(np.asarray(a["features"], dtype=np.float64)).to(dtype)
+            if "features" in a
+            else one_hot_features(n, dtype=dtype)
+        )
+        if features.ndim not in (2, 3) or features.shape[0] != n:
+            raise ValueError(
+                f"features must be (S, F) or (S, A, F) with S = {n}, got {tuple(features.shape)}"
+            )
+        reward = (
+            torch.from_numpy(np.asarray(a["true_reward"], dtype=np.float64)).to(dtype)
+            if "true_reward" in a
+            else torch.zeros(n, dtype=dtype)
+        )
+        mdp.check_reward(reward)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{path}: {err}") from err
+    return World(name=path.stem, mdp=mdp, true_reward=reward, features=features)

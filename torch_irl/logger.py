@@ -1,0 +1,93 @@
+"""Run logging: TensorBoard events and a progress bar.
+
+Tags live in documented namespaces (docs/logging.md): ``train/``, ``irl/``, ``planner/``,
+``time/`` from the trainer, ``eval/`` from the final evaluation, ``images/``, ``params/``
+and ``config``.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from torch import nn
+
+__all__ = ["RunLogger"]
+
+
+class RunLogger:
+    """Scalars, images, histograms, text and hparams for one run.
+
+    Args:
+        log_dir: where the TensorBoard events go (None: no events).
+        total_steps: the step budget, for the progress bar.
+        start_step: the step a resumed run starts from (later events of the killed run are
+            purged from TensorBoard's view).
+        progress: show a progress bar (only when stderr is a terminal).
+    """
+
+    def __init__(
+        self,
+        log_dir: Path | None,
+        *,
+        total_steps: int,
+        start_step: int = 0,
+        progress: bool = True,
+    ) -> None:
+        self.writer: Any = None
+        if log_dir is not None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(log_dir), purge_step=start_step or None)
+        self.bar: Any = None
+        if progress and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total_steps, initial=start_step, unit="step", leave=False)
+
+    def __call__(self, step: int, metrics: Mapping[str, float]) -> None:
+        """Log a step's scalars (the trainer's ``logger`` callable)."""
+        if self.writer is not None:
+            for key, value in metrics.items():
+                self.writer.add_scalar(key, value, step)
+        if self.bar is not None:
+            self.bar.n = step
+            gap = metrics.get("irl/visitation_gap_linf")
+            if gap is not None:
+                self.bar.set_postfix(gap=f"{gap:.2e}", refresh=False)
+            self.bar.refresh()
+
+    def scalars(self, step: int, metrics: Mapping[str, float]) -> None:
+        """Log scalars without touching the progress bar (e.g. ``eval/``)."""
+        if self.writer is not None:
+            for key, value in metrics.items():
+                self.writer.add_scalar(key, value, step)
+
+    def image(self, tag: str, image: np.ndarray, step: int) -> None:
+        """Log an (H, W, 3) uint8 image."""
+        if self.writer is not None:
+            self.writer.add_image(tag, image, step, dataformats="HWC")
+
+    def histograms(self, model: nn.Module, step: int) -> None:
+        """Log a histogram of every parameter, as ``params/<name>``."""
+        if self.writer is not None:
+            for name, p in model.named_parameters():
+                self.writer.add_histogram(f"params/{name}", p.detach().cpu(), step)
+
+    def text(self, tag: str, text: str, step: int = 0) -> None:
+        if self.writer is not None:
+            self.writer.add_text(tag, text, step)
+
+    def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
+        """Log the flattened config as hparams with the final metrics (same run folder)."""
+        if self.writer is not None:
+            self.writer.add_hparams(dict(hparams), dict(metrics), run_name=".")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        if self.writer is not None:
+            self.writer.close()
