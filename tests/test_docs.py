@@ -41,3 +41,24 @@ def test_main_example_runs():
         check=True,
     ).stdout
     assert "gradient identity" in out and "24.4" in out
+
+
+def test_configuration_reference_is_up_to_date():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "make_config_reference", ROOT / "docs" / "scripts" / "make_config_reference.py"
+    )
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    page = (ROOT / "docs" / "configuration.md").read_text(encoding="utf-8")
+    assert page == module.reference(), "run python docs/scripts/make_config_reference.py"
+
+
+def test_every_public_name_is_documented():
+    import torch_irl
+
+    docs = "\n".join(p.read_text(encoding="utf-8") for p in PAGES)
+    missing = [n for n in torch_irl.__all__ if n != "__version__" and f"`{n}" not in docs]
+    assert not missing, missing

@@ -451,13 +451,14 @@ def _train_and_evaluate(
         trainer.fit(steps=every)
         _checkpoint(setup, run_dir, resolved)
         step = trainer.step
+        if trainer.done:  # the final histograms and images follow below
+            break
         if log.histogram_every and step // log.histogram_every > before // log.histogram_every:
             logger.histograms(setup.model, step)
         if log.image_every and step // log.image_every > before // log.image_every:
             result = trainer.fit(steps=0)
             _images(setup, logger, result.reward, result.policy, step)
     result = trainer.fit(steps=0)
-    _checkpoint(setup, run_dir, resolved)
     metrics = evaluate(setup, result.reward, result.policy)
     logger.scalars(trainer.step, metrics)
     if log.histogram_every:
@@ -465,7 +466,7 @@ def _train_and_evaluate(
     _images(setup, logger, result.reward, result.policy, trainer.step)
     final = {k: v for k, v in (trainer.history[-1] if trainer.history else {}).items()}
     hp_metrics = {k: v for k, v in {**final, **metrics}.items() if math.isfinite(v)}
-    logger.hparams(_flat(resolved), hp_metrics)
+    logger.hparams(_flat(resolved), hp_metrics, trainer.step)
     atomic_torch_save(run_dir / "reward.pt", result.reward.cpu())
     atomic_torch_save(run_dir / "policy.pt", result.policy.cpu())
     summary = {

@@ -81,10 +81,16 @@ class RunLogger:
         if self.writer is not None:
             self.writer.add_text(tag, text, step)
 
-    def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
-        """Log the flattened config as hparams with the final metrics (same run folder)."""
+    def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float], step: int) -> None:
+        """Log the flattened config as hparams with the final metrics.
+
+        They go to the sub-run ``hparams`` (TensorBoard writes the metrics again as scalars
+        there, which would duplicate the main run's tags).
+        """
         if self.writer is not None:
-            self.writer.add_hparams(dict(hparams), dict(metrics), run_name=".")
+            self.writer.add_hparams(
+                dict(hparams), dict(metrics), run_name="hparams", global_step=step
+            )
 
     def close(self) -> None:
         if self.bar is not None:

@@ -74,7 +74,8 @@ def drone_world(
         wind, shooter_range, shooter_strength, step_cost, crash_cost: the dynamics and costs.
         generator: random source of a generated map (default seed 0). A map from which the
             drop-off cannot be reached from every state is redrawn (the original project did
-            no such check), at most ``max_redraws`` times.
+            no such check).
+        max_redraws: most redraws of a generated map.
         dtype: float dtype.
 
     Returns:

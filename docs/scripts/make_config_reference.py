@@ -1,0 +1,182 @@
+"""Write docs/configuration.md from the config dataclasses and the world builders.
+
+    python docs/scripts/make_config_reference.py
+
+tests/test_docs.py checks that the page is up to date.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import re
+import typing
+from pathlib import Path
+
+from torch_irl import config as cfg
+from torch_irl.trainers.registry import TRAINERS
+
+OUT = Path(__file__).resolve().parents[1] / "configuration.md"
+
+HEADER = """# Configuration reference
+
+A config is a YAML file of sections; every key is optional unless marked *required*, and
+defaults fill what a config leaves out. The resolved config (every key) is saved as
+`config.yaml` in the run directory. Unknown keys, wrong types and out-of-range values are
+errors naming the file and the key path (`trainer.lr`); `--set key.path=value` overrides go
+through the same checks. This page is generated from the code by
+`docs/scripts/make_config_reference.py`.
+
+```yaml
+name: my_run          # default: the config file's stem
+seed: 0
+world: {kind: gridworld, layout: ["S..", "..G"]}
+trainer: {name: maxent, lr: 0.1}
+```
+"""
+
+
+def _doc_items(doc: str | None, heading: str) -> dict[str, str]:
+    """name → description from a Google-style docstring section (Args: or Attributes:)."""
+    out: dict[str, str] = {}
+    if not doc:
+        return out
+    lines = inspect.cleandoc(doc).splitlines()
+    try:
+        start = next(i for i, line in enumerate(lines) if line.strip() == f"{heading}:")
+    except StopIteration:
+        return out
+    current: list[str] = []
+    for line in lines[start + 1 :]:
+        if line and not line.startswith(" "):
+            break
+        m = re.match(r"^    (\w[\w, ]*):\s*(.*)$", line)
+        if m:
+            current = [n.strip() for n in m.group(1).split(",")]
+            for n in current:
+                out[n] = m.group(2).strip()
+        elif line.strip() and current:
+            for n in current:
+                out[n] += " " + line.strip()
+    return out
+
+
+def _type(annotation: object) -> str:
+    text = str(annotation)
+    text = re.sub(r"<class '([\w.]+)'>", r"\1", text)
+    text = (
+        text.replace("typing.", "")
+        .replace("collections.abc.", "")
+        .replace("torch.Tensor", "list of lists")
+    )
+    return text
+
+
+def _fmt(value: object) -> str:
+    if value is dataclasses.MISSING or value is inspect.Parameter.empty:
+        return "*required*"
+    return (
+        f"`{value!r}`".replace("`None`", "`null`")
+        .replace("`True`", "`true`")
+        .replace("`False`", "`false`")
+    )
+
+
+def _cell(text: str) -> str:
+    text = text.replace("``", "`").replace(":class:", "").replace(":func:", "")
+    return text.replace("|", "\\|")
+
+
+def _table(rows: list[tuple[str, str, str, str]]) -> str:
+    body = "\n".join(f"| `{k}` | {_cell(t)} | {d} | {_cell(m)} |" for k, t, d, m in rows)
+    return "| key | type | default | meaning |\n|---|---|---|---|\n" + body + "\n"
+
+
+def _dataclass_rows(cls: type, skip: tuple[str, ...] = ()) -> list[tuple[str, str, str, str]]:
+    hints = typing.get_type_hints(cls)
+    docs = _doc_items(cls.__doc__, "Attributes")
+    rows = []
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        default = (
+            f.default
+            if f.default is not dataclasses.MISSING
+            else (
+                f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+            )
+        )
+        rows.append((f.name, _type(hints[f.name]), _fmt(default), docs.get(f.name, "")))
+    return rows
+
+
+def reference() -> str:
+    parts = [HEADER, "\n## Top level\n\n"]
+    top = [
+        r
+        for r in _dataclass_rows(cfg.ExperimentConfig)
+        if r[0] in ("name", "seed", "device", "dtype")
+    ]
+    parts.append(_table(top))
+    parts.append(
+        "\n## `world`\n\n`kind` picks the world; the other keys are its builder's arguments.\n\n"
+    )
+    parts.append(
+        _table(
+            [
+                (
+                    "kind",
+                    _type(typing.get_type_hints(cfg.WorldConfig)["kind"]),
+                    "`'gridworld'`",
+                    "the world builder",
+                )
+            ]
+        )
+    )
+    for kind, builder in cfg.WORLD_BUILDERS.items():
+        keys, defaults = cfg._world_keys(kind)
+        docs = _doc_items(builder.__doc__, "Args")
+        rows = [
+            (k, _type(t), _fmt(defaults.get(k, inspect.Parameter.empty)), docs.get(k, ""))
+            for k, t in keys.items()
+        ]
+        parts.append(
+            f"\n### `kind: {kind}` (`torch_irl.envs.{builder.__name__}`)\n\n" + _table(rows)
+        )
+    fixed_docs = {
+        "gymnasium": {
+            "id": "the Gymnasium id, e.g. `FrozenLake-v1`",
+            "kwargs": "keyword arguments of `gymnasium.make`",
+            "discount": "γ",
+            "horizon": "H, or null",
+        },
+        "file": {"path": "a world `.npz` ([format](worlds/file.md)), relative to the config file"},
+    }
+    for kind, keys in cfg._FIXED_WORLD_KEYS.items():
+        defaults = cfg._WORLD_DEFAULTS[kind]
+        rows = [
+            (k, _type(t), _fmt(defaults.get(k, inspect.Parameter.empty)), fixed_docs[kind][k])
+            for k, t in keys.items()
+        ]
+        parts.append(f"\n### `kind: {kind}`\n\n" + _table(rows))
+    for name, cls in cfg._SECTIONS.items():
+        parts.append(f"\n## `{name}`\n\n" + _table(_dataclass_rows(cls)))
+    parts.append(
+        "\n## `trainer`\n\n`name` picks a registered trainer; the other keys are its "
+        "config dataclass's fields.\n\n"
+    )
+    parts.append(_table([("name", "str", "`'maxent'`", f"one of {', '.join(TRAINERS)}")]))
+    for name, entry in TRAINERS.items():
+        parts.append(
+            f"\n### `name: {name}` (`{entry.config.__name__}`)\n\n"
+            + _table(_dataclass_rows(entry.config))
+        )
+    return "".join(parts)
+
+
+def main() -> None:
+    OUT.write_text(reference(), encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()

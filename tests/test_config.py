@@ -1,0 +1,145 @@
+"""Strict configs: errors name the file and key path; the CLI exits 2 and writes nothing."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from torch_irl.config import ConfigError, config_to_dict, load_config, parse_config
+from torch_irl.trainers import MaxEntConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+BASE = """
+world:
+  kind: gridworld
+  layout: ["S..", "..G"]
+trainer:
+  name: maxent
+  lr: 0.1
+"""
+
+
+def _write(tmp_path, text, name="c.yaml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_defaults_fill_what_a_config_leaves_out(tmp_path):
+    config = load_config(_write(tmp_path, BASE))
+    assert config.name == "c" and config.seed == 0
+    assert config.trainer.config == MaxEntConfig(lr=0.1)
+    assert config.world.params["slip"] == 0.0 and config.world.params["layout"] == ["S..", "..G"]
+    again = parse_config(config_to_dict(config), source="x")
+    assert config_to_dict(again) == config_to_dict(config)
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        (
+            BASE + "  lrr: 0.1\n",
+            r"trainer\.lrr: unknown key; did you mean 'lr'\? \(valid keys: planner,",
+        ),
+        (BASE + "evaluaton: {}\n", r"evaluaton: unknown key; did you mean 'evaluation'"),
+        (BASE.replace("lr: 0.1", "lr: fast"), r"trainer\.lr: expected a number, got 'fast'"),
+        (BASE.replace("lr: 0.1", "lr: -1"), r"trainer: lr must be a positive number"),
+        (BASE + "  optimizer: adamm\n", r"trainer: unknown optimizer 'adamm'"),
+        (BASE.replace("name: maxent", "name: maxnet"), r"did you mean 'maxent'"),
+        (BASE + "seed: one\n", r"seed: expected an integer"),
+        (
+            BASE + "expert:\n  policy: best\n",
+            r"expert\.policy: 'best' is not one of 'optimal', 'soft'",
+        ),
+        (BASE + "world2: 1\n", "unknown key"),
+        (
+            BASE.replace("kind: gridworld", "kind: gridwrld"),
+            r"world\.kind: 'gridwrld' is not one of",
+        ),
+        (
+            BASE.replace("  layout", "  slipp: 0.1\n  layout"),
+            r"world\.slipp: unknown key; did you mean 'slip'",
+        ),
+        (
+            "world:\n  kind: random\n",
+            r"world: random needs key\(s\) n_states, n_actions, branching",
+        ),
+        (
+            BASE + "reward:\n  hidden_sizes: [8, x]\n",
+            r"reward\.hidden_sizes\[1\]: expected an integer",
+        ),
+        (BASE + "logging: 3\n", r"logging: expected a mapping"),
+    ],
+)
+def test_bad_configs_name_the_file_and_key(tmp_path, text, match):
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError, match=match) as info:
+        load_config(path)
+    assert str(info.value).startswith(str(path))
+
+
+def test_invalid_yaml_gives_its_line(tmp_path):
+    path = _write(tmp_path, "world:\n  kind: gridworld\n  layout: [\n")
+    with pytest.raises(ConfigError, match=r"invalid YAML at line 4"):
+        load_config(path)
+    with pytest.raises(ConfigError, match="no such config file"):
+        load_config(tmp_path / "missing.yaml")
+    with pytest.raises(ConfigError, match="top level must be a mapping"):
+        load_config(_write(tmp_path, "- 1\n- 2\n", "list.yaml"))
+
+
+def test_overrides_go_through_the_same_checks(tmp_path):
+    path = _write(tmp_path, BASE)
+    config = load_config(path, ["trainer.lr=0.5", "expert.n_demos=7", "world.slip=0.2"])
+    assert config.trainer.config.lr == 0.5 and config.expert.n_demos == 7
+    assert config.world.params["slip"] == 0.2
+    with pytest.raises(ConfigError, match=r"trainer\.lrr: unknown key"):
+        load_config(path, ["trainer.lrr=0.5"])
+    with pytest.raises(ConfigError, match=r"trainer\.lr: expected a number"):
+        load_config(path, ["trainer.lr=[1, 2]"])
+    with pytest.raises(ConfigError, match=r"expected key\.path=value"):
+        load_config(path, ["trainer.lr"])
+    with pytest.raises(ConfigError, match=r"trainer\.lr\.x: trainer\.lr is not a section"):
+        load_config(path, ["trainer.lr.x=1"])
+
+
+def _cli(args, cwd):
+    return subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+    )
+
+
+@pytest.mark.parametrize(
+    "text, args, match",
+    [
+        (BASE + "  lrr: 0.1\n", [], r"trainer\.lrr: unknown key"),
+        (BASE, ["--set", "trainer.max_steps=-3"], "max_steps must be >= 0"),
+        (
+            BASE.replace("  layout", "  slip: 2.0\n  layout"),
+            [],
+            r"world: slip must lie in \[0, 1\]",
+        ),
+        (
+            BASE + "expert:\n  demos_file: nowhere.npz\n",
+            [],
+            r"expert\.demos_file: no demonstration file",
+        ),
+        ("world:\n  kind: file\n  path: none.npz\n", [], r"world\.path: no world file"),
+        (BASE + "device: cuda\n", [], "CUDA is not available"),
+    ],
+)
+def test_cli_config_errors_exit_2_without_traceback_or_output(tmp_path, text, args, match):
+    import re
+
+    path = _write(tmp_path, text)
+    out = _cli([str(path), "--run-dir", str(tmp_path / "run"), *args], tmp_path)
+    assert out.returncode == 2, out.stderr
+    assert "Traceback" not in out.stderr and re.search(match, out.stderr), out.stderr
+    assert out.stderr.startswith(f"error: {path}") or "--set" in out.stderr
+    assert not (tmp_path / "run").exists() and not (tmp_path / "runs").exists()

@@ -1,0 +1,202 @@
+"""End-to-end runs: every shipped config, exact resume after a kill, TensorBoard events."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from torch_irl.envs import gridworld
+from torch_irl.envs.file import load_world, save_world
+from torch_irl.experiment import train_main
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
+TINY = [
+    "trainer.max_steps=3",
+    "expert.n_demos=20",
+    "evaluation.n_episodes=20",
+    "evaluation.max_length=50",
+    "logging.checkpoint_every=2",
+    "logging.image_every=2",
+    "logging.histogram_every=2",
+]
+RUN_FILES = {
+    "config.yaml",
+    "checkpoint.pt",
+    "metrics.json",
+    "reward.pt",
+    "policy.pt",
+    "demos_train.npz",
+    "tensorboard",
+}
+
+
+def test_the_shipped_configs_are_the_documented_ones():
+    names = {p.stem for p in CONFIGS}
+    assert names == {
+        "gridworld_maxent",
+        "gridworld_maxent_classic",
+        "objectworld_deep_maxent",
+        "drone_maxent",
+        "frozenlake_maxent",
+        "gridworld_demos_file",
+    }
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=lambda p: p.stem)
+def test_every_shipped_config_runs_end_to_end(config, tmp_path, capsys):
+    overrides = [o for o in TINY if not (config.stem == "gridworld_demos_file" and "n_demos" in o)]
+    args = [str(config), "--run-dir", str(tmp_path / "run")]
+    for o in overrides:
+        args += ["--set", o]
+    assert train_main(args) == 0
+    run = tmp_path / "run"
+    assert {p.name for p in run.iterdir()} >= RUN_FILES
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["steps"] <= 3 and np.isfinite(metrics["eval/evd"])
+    resolved = yaml.safe_load((run / "config.yaml").read_text())
+    assert resolved["trainer"]["max_steps"] == 3
+    reward = torch.load(run / "reward.pt")
+    assert reward.ndim in (1, 2) and torch.isfinite(reward).all()
+    assert "run directory" in capsys.readouterr().out
+
+
+def _cli(args, **kw):
+    return subprocess.Popen([sys.executable, str(ROOT / "train.py"), *args], **kw)
+
+
+def test_resume_after_a_kill_ends_with_the_uninterrupted_parameters(tmp_path):
+    config = ROOT / "configs" / "gridworld_maxent.yaml"
+    common = [
+        "--set",
+        "trainer.max_steps=60",
+        "--set",
+        "trainer.tol=0",
+        "--set",
+        "logging.checkpoint_every=5",
+        "--set",
+        "logging.image_every=0",
+    ]
+    full = tmp_path / "full"
+    assert _cli([str(config), "--run-dir", str(full), *common]).wait(timeout=600) == 0
+
+    killed = tmp_path / "killed"
+    proc = _cli(
+        [str(config), "--run-dir", str(killed), *common],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 300
+    while not (killed / "checkpoint.pt").exists():
+        assert proc.poll() is None and time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    state = torch.load(killed / "checkpoint.pt", weights_only=False)
+    assert 0 < state["trainer"]["step"] < 60, "the run was not killed mid-way"
+    assert not (killed / "metrics.json").exists()
+
+    assert _cli(["--resume", str(killed)]).wait(timeout=600) == 0
+    assert torch.equal(torch.load(killed / "reward.pt"), torch.load(full / "reward.pt"))
+    a = torch.load(full / "checkpoint.pt", weights_only=False)["trainer"]["model"]
+    b = torch.load(killed / "checkpoint.pt", weights_only=False)["trainer"]["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    ma = json.loads((full / "metrics.json").read_text())
+    mb = json.loads((killed / "metrics.json").read_text())
+    assert ma == mb
+
+
+def test_resume_errors(tmp_path, capsys):
+    assert train_main(["--resume", str(tmp_path)]) == 2
+    assert "no such config file" in capsys.readouterr().err
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "x").write_text("x")
+    config = ROOT / "configs" / "gridworld_maxent.yaml"
+    assert train_main([str(config), "--run-dir", str(run)]) == 2
+    assert "exists and is not empty" in capsys.readouterr().err
+
+
+def test_tensorboard_events_hold_the_documented_tags(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    config = ROOT / "configs" / "gridworld_maxent.yaml"
+    args = [str(config), "--run-dir", str(tmp_path / "run")]
+    for o in [
+        "trainer.max_steps=6",
+        "trainer.tol=0",
+        "logging.checkpoint_every=3",
+        "logging.image_every=3",
+        "logging.histogram_every=3",
+        "evaluation.n_episodes=20",
+    ]:
+        args += ["--set", o]
+    assert train_main(args) == 0
+    acc = EventAccumulator(str(tmp_path / "run" / "tensorboard"), size_guidance={"images": 0})
+    acc.Reload()
+    tags = acc.Tags()
+    history = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["trainer"][
+        "history"
+    ]
+    loss = [e.value for e in acc.Scalars("train/loss")]
+    np.testing.assert_allclose(loss, [h["train/loss"] for h in history], rtol=1e-6)
+    assert [e.step for e in acc.Scalars("train/loss")] == list(range(1, 7))
+    for tag in (
+        "irl/visitation_gap_linf",
+        "planner/n_iters",
+        "time/step_seconds",
+        "eval/evd",
+        "eval/success_rate",
+        "eval/policy_agreement",
+    ):
+        assert tag in tags["scalars"], tag
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert acc.Scalars("eval/evd")[-1].value == pytest.approx(metrics["eval/evd"], rel=1e-6)
+    for tag in ("images/true_reward", "images/learned_reward", "images/trajectories"):
+        assert tag in tags["images"], tag
+    assert len(acc.Images("images/learned_reward")) == 2  # at step 3 and at the end
+    assert "params/weight" in tags["histograms"]
+    assert "config/text_summary" in tags["tensors"]
+    hp = EventAccumulator(str(tmp_path / "run" / "tensorboard" / "hparams"))
+    hp.Reload()
+    assert hp.PluginTagToContent("hparams") and "eval/evd" in hp.Tags()["scalars"]
+    # Every logged tag is documented in the logging glossary.
+    glossary = (ROOT / "docs" / "logging.md").read_text()
+    for tag in tags["scalars"] + tags["images"]:
+        assert f"`{tag}`" in glossary, tag
+
+
+def test_world_file_round_trip_and_errors(tmp_path):
+    world = gridworld(layout=["S.#", "..G"], slip=0.2, step_cost=0.1)
+    path = tmp_path / "world.npz"
+    save_world(world, path)
+    again = load_world(path)
+    assert torch.equal(again.mdp.to_dense(), world.mdp.to_dense())
+    assert torch.equal(again.true_reward, world.true_reward)
+    assert torch.equal(again.mdp.terminal, world.mdp.terminal)
+    dense = tmp_path / "dense.npz"
+    np.savez(
+        dense,
+        transitions=world.mdp.to_dense().numpy(),
+        initial=world.mdp.initial.numpy(),
+        discount=np.float64(0.9),
+    )
+    assert load_world(dense).mdp.n_states == 5
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, transitions=world.mdp.to_dense().numpy(), discount=np.float64(0.9))
+    with pytest.raises(ValueError, match=r"bad\.npz: missing array 'initial'"):
+        load_world(bad)
+    np.savez(bad, transitions=np.ones((2, 1, 2)), initial=np.array([1.0, 0.0]), discount=0.9)
+    with pytest.raises(ValueError, match=r"bad\.npz: .*sum to 2"):
+        load_world(bad)
+    with pytest.raises(FileNotFoundError, match="no world file"):
+        load_world(tmp_path / "none.npz")
