@@ -62,3 +62,54 @@ def test_every_public_name_is_documented():
     docs = "\n".join(p.read_text(encoding="utf-8") for p in PAGES)
     missing = [n for n in torch_irl.__all__ if n != "__version__" and f"`{n}" not in docs]
     assert not missing, missing
+
+
+SHELL = re.compile(r"^```bash\n(.*?)^```", re.S | re.M)
+YAML = re.compile(r"^```yaml\n(.*?)^```", re.S | re.M)
+
+
+def test_shell_commands_in_the_docs_name_real_targets_configs_and_keys():
+    """Shell blocks are not executed (they include `make test` itself and minute-long runs);
+    each command is checked instead: make targets exist, train commands parse and their
+    configs and overrides load."""
+    import shlex
+
+    from torch_irl.config import load_config
+    from torch_irl.experiment import _parser
+
+    targets = set(re.findall(r"^([\w-]+):", (ROOT / "Makefile").read_text(), re.M))
+    checked = 0
+    for page in PAGES:
+        for block in SHELL.findall(page.read_text(encoding="utf-8")):
+            for line in block.splitlines():
+                words = shlex.split(line, comments=True)
+                if not words:
+                    continue
+                if words[0] == "make":
+                    assert words[1] in targets, (page.name, line)
+                elif words[:2] in (
+                    [".venv/bin/python", "train.py"],
+                    [".venv/bin/torch-irl", "train"],
+                ):
+                    args = _parser().parse_args(words[2:])
+                    if args.config:
+                        load_config(ROOT / args.config, args.overrides)
+                elif words[0] in (".venv/bin/tensorboard", "python", "bash", "pip"):
+                    if words[0] in ("python", "bash"):
+                        assert (ROOT / words[1]).exists(), (page.name, line)
+                else:
+                    raise AssertionError(f"{page.name}: unchecked command {line!r}")
+                checked += 1
+    assert checked >= 10
+
+
+def test_yaml_blocks_in_the_docs_are_valid():
+    import yaml
+
+    from torch_irl.config import parse_config
+
+    for page in PAGES:
+        for block in YAML.findall(page.read_text(encoding="utf-8")):
+            data = yaml.safe_load(block)
+            if data.get("world", {}).get("kind") != "file":
+                parse_config(data, source=page.name)

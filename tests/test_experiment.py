@@ -200,3 +200,26 @@ def test_world_file_round_trip_and_errors(tmp_path):
         load_world(bad)
     with pytest.raises(FileNotFoundError, match="no world file"):
         load_world(tmp_path / "none.npz")
+
+
+def test_console_script_entry_point(tmp_path, capsys):
+    from torch_irl.experiment import main
+
+    assert main(["--help"]) == 0 and "usage: torch-irl train" in capsys.readouterr().out
+    assert main(["fit"]) == 2 and "unknown command 'fit'" in capsys.readouterr().err
+    config = ROOT / "configs" / "gridworld_maxent.yaml"
+    args = [
+        "train",
+        str(config),
+        "--run-dir",
+        str(tmp_path / "r"),
+        "--set",
+        "trainer.max_steps=1",
+        "--set",
+        "evaluation.n_episodes=5",
+    ]
+    assert main(args) == 0 and (tmp_path / "r" / "metrics.json").exists()
+    script = Path(sys.executable).parent / "torch-irl"
+    if script.exists():  # installed by pip install -e .
+        out = subprocess.run([str(script), "--help"], capture_output=True, text=True)
+        assert out.returncode == 0 and "torch-irl train" in out.stdout
