@@ -24,6 +24,7 @@ import torch
 import yaml
 
 from torch_irl.config import (
+    WORLD_BUILDERS,
     ConfigError,
     ExperimentConfig,
     config_to_dict,
@@ -85,8 +86,6 @@ def _seeded(config: ExperimentConfig, offset: int) -> torch.Generator:
 
 
 def _build_world(config: ExperimentConfig, dtype: torch.dtype) -> World:
-    from torch_irl.config import WORLD_BUILDERS
-
     kind, params = config.world.kind, dict(config.world.params)
     try:
         if kind == "file":
@@ -112,9 +111,9 @@ def _build_world(config: ExperimentConfig, dtype: torch.dtype) -> World:
         return builder(**params, dtype=dtype)
     except FileNotFoundError as err:
         raise ConfigError(f"world.path: {err}") from None
+    except ConfigError:
+        raise
     except (TypeError, ValueError) as err:
-        if isinstance(err, ConfigError):
-            raise
         raise ConfigError(f"world: {err}") from None
 
 
