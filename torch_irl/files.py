@@ -11,9 +11,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 import torch
 
-__all__ = ["atomic_torch_save", "atomic_write", "atomic_write_text"]
+__all__ = ["atomic_torch_save", "atomic_write", "atomic_write_text", "read_npz"]
 
 
 def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]) -> None:
@@ -43,3 +44,20 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
 def atomic_torch_save(path: str | os.PathLike[str], obj: object) -> None:
     """``torch.save`` atomically."""
     atomic_write(path, lambda f: torch.save(obj, f))
+
+
+def read_npz(path: str | os.PathLike[str], what: str) -> dict[str, np.ndarray]:
+    """All arrays of an ``.npz`` file (no pickles).
+
+    Raises:
+        FileNotFoundError: ``no <what> file <path>``.
+        ValueError: the file is not a readable ``.npz``, named in the message.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no {what} file {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except Exception as err:
+        raise ValueError(f"{path}: not a readable .npz file ({err})") from err

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torch_irl.files import atomic_write
+from torch_irl.files import atomic_write, read_npz
 from torch_irl.mdp import TabularMDP
 
 __all__ = ["FORMAT_VERSION", "Demonstrations"]
@@ -259,13 +259,7 @@ class Demonstrations:
                 (with ``mdp``) invalid contents; the message names the file.
         """
         path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"no demonstration file {path}")
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except Exception as err:
-            raise ValueError(f"{path}: not a readable .npz file ({err})") from err
+        arrays = read_npz(path, "demonstration")
         missing = {"format_version", "states", "actions", "lengths"} - arrays.keys()
         if missing:
             raise ValueError(f"{path}: missing key(s) {', '.join(sorted(missing))}")

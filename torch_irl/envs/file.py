@@ -11,7 +11,7 @@ import torch
 
 from torch_irl.envs.world import World
 from torch_irl.features import one_hot_features
-from torch_irl.files import atomic_write
+from torch_irl.files import atomic_write, read_npz
 from torch_irl.mdp import TabularMDP
 
 __all__ = ["WORLD_FORMAT_VERSION", "load_world", "save_world"]
@@ -49,13 +49,7 @@ def load_world(path: str | os.PathLike[str], *, dtype: torch.dtype = torch.float
         ValueError: a missing or malformed array, named with the file.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no world file {path}")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            a = {k: data[k] for k in data.files}
-    except Exception as err:
-        raise ValueError(f"{path}: not a readable .npz file ({err})") from err
+    a = read_npz(path, "world")
     try:
         version = int(a.get("format_version", WORLD_FORMAT_VERSION))
         if version != WORLD_FORMAT_VERSION:
@@ -77,11 +71,13 @@ def load_world(path: str | os.PathLike[str], *, dtype: torch.dtype = torch.float
         for k in masks:
             if a[k].dtype != np.bool_:
                 raise ValueError(f"{k} must be a bool array, got {a[k].dtype}")
-        kwargs = dict(discount=float(a["discount"]), horizon=horizon or None, **masks)
+        kwargs: dict[str, Any] = dict(
+            discount=float(a["discount"]), horizon=horizon or None, **masks
+        )
         initial = torch.from_numpy(np.asarray(a["initial"], dtype=np.float64)).to(dtype)
         if dense:
             P = torch.from_numpy(np.asarray(a["transitions"], dtype=np.float64)).to(dtype)
-            mdp = TabularMDP.from_dense(P, initial, **kwargs)  # type: ignore[arg-type]
+            mdp = TabularMDP.from_dense(P, initial, **kwargs)
         else:
             if "next_state" not in a or "prob" not in a:
                 raise ValueError("the sparse form needs both 'next_state' and 'prob'")
@@ -89,7 +85,7 @@ def load_world(path: str | os.PathLike[str], *, dtype: torch.dtype = torch.float
                 raise ValueError(f"next_state must be integers, got {a['next_state'].dtype}")
             ns = torch.from_numpy(np.asarray(a["next_state"])).to(torch.int64)
             pr = torch.from_numpy(np.asarray(a["prob"], dtype=np.float64)).to(dtype)
-            mdp = TabularMDP(ns, pr, initial, **kwargs)  # type: ignore[arg-type]
+            mdp = TabularMDP(ns, pr, initial, **kwargs)
         n = mdp.n_states
         features = (
             torch.from_numpy(np.asarray(a["features"], dtype=np.float64)).to(dtype)
