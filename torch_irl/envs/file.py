@@ -63,7 +63,7 @@ def load_world(path: str | os.PathLike[str], *, dtype: torch.dtype = torch.float
                 "give either 'transitions' (dense) or 'next_state' and 'prob' (sparse)"
             )
         horizon = int(a["horizon"]) if "horizon" in a else 0
-        masks = {
+        masks: dict[str, torch.Tensor] = {
             k: torch.from_numpy(np.asarray(a[k])).to(torch.bool)
             for k in ("terminal", "allowed")
             if k in a
@@ -71,9 +71,8 @@ def load_world(path: str | os.PathLike[str], *, dtype: torch.dtype = torch.float
         for k in masks:
             if a[k].dtype != np.bool_:
                 raise ValueError(f"{k} must be a bool array, got {a[k].dtype}")
-        kwargs: dict[str, Any] = dict(
-            discount=float(a["discount"]), horizon=horizon or None, **masks
-        )
+        kwargs: dict[str, Any] = {"discount": float(a["discount"]), "horizon": horizon or None}
+        kwargs.update(masks)
         initial = torch.from_numpy(np.asarray(a["initial"], dtype=np.float64)).to(dtype)
         if dense:
             P = torch.from_numpy(np.asarray(a["transitions"], dtype=np.float64)).to(dtype)
