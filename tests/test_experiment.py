@@ -223,3 +223,21 @@ def test_console_script_entry_point(tmp_path, capsys):
     if script.exists():  # installed by pip install -e .
         out = subprocess.run([str(script), "--help"], capture_output=True, text=True)
         assert out.returncode == 0 and "torch-irl train" in out.stdout
+
+
+def test_a_run_from_a_demo_file_resumes_from_its_run_directory(tmp_path):
+    config = ROOT / "configs" / "gridworld_demos_file.yaml"
+    run = tmp_path / "run"
+    args = [
+        str(config),
+        "--run-dir",
+        str(run),
+        "--set",
+        "trainer.max_steps=2",
+        "--set",
+        "evaluation.n_episodes=5",
+    ]
+    assert train_main(args) == 0
+    resolved = yaml.safe_load((run / "config.yaml").read_text())
+    assert Path(resolved["expert"]["demos_file"]).is_absolute()
+    assert train_main(["--resume", str(run)]) == 0  # finished: evaluates again, same result

@@ -111,8 +111,8 @@ class ExpertConfig:
         temperature: τ of the soft expert.
         n_demos: number of demonstrations to sample.
         max_length: decisions per demonstration (None: the world's horizon, else 100).
-        demos_file: load demonstrations from this ``.npz`` (relative to the config file)
-            instead of sampling.
+        demos_file: load demonstrations from this ``.npz`` (relative to the config file;
+            the run's ``config.yaml`` stores it resolved) instead of sampling.
         validation_fraction: share of the demonstrations held out for evaluation (0: none).
     """
 
@@ -412,6 +412,15 @@ def parse_config(data: Mapping[str, Any] | None, *, source: str = "<dict>") -> E
         raise ConfigError(f"{source}: {err}") from None
     if "name" not in top:
         top["name"] = Path(source).stem if source != "<dict>" else "run"
+    if source != "<dict>":  # file paths are relative to the config file; store them resolved
+        base = Path(source).resolve().parent
+        if world.kind == "file":
+            world = WorldConfig(kind="file", params={"path": str(base / world.params["path"])})
+        expert = sections["expert"]
+        if expert.demos_file is not None:
+            sections["expert"] = dataclasses.replace(
+                expert, demos_file=str(base / expert.demos_file)
+            )
     return ExperimentConfig(**top, world=world, trainer=trainer, source=source, **sections)
 
 

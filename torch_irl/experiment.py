@@ -74,13 +74,6 @@ class Setup:
     trainer: Trainer
 
 
-def _relative(config: ExperimentConfig, path: str) -> Path:
-    p = Path(path)
-    if p.is_absolute() or config.source == "<dict>":
-        return p
-    return Path(config.source).parent / p
-
-
 def _seeded(config: ExperimentConfig, offset: int) -> torch.Generator:
     return torch.Generator().manual_seed(config.seed * 1000 + offset)
 
@@ -89,7 +82,7 @@ def _build_world(config: ExperimentConfig, dtype: torch.dtype) -> World:
     kind, params = config.world.kind, dict(config.world.params)
     try:
         if kind == "file":
-            return load_world(_relative(config, params["path"]), dtype=dtype)
+            return load_world(params["path"], dtype=dtype)
         if kind == "gymnasium":
             try:
                 import gymnasium
@@ -175,7 +168,7 @@ def _demos(
 ) -> tuple[Demonstrations, Demonstrations | None]:
     expert = config.expert
     if expert.demos_file is not None:
-        path = _relative(config, expert.demos_file)
+        path = Path(expert.demos_file)
         try:
             demos = Demonstrations.load(path, mdp=world.mdp)
         except (FileNotFoundError, ValueError) as err:
