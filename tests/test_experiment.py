@@ -241,3 +241,25 @@ def test_a_run_from_a_demo_file_resumes_from_its_run_directory(tmp_path):
     resolved = yaml.safe_load((run / "config.yaml").read_text())
     assert Path(resolved["expert"]["demos_file"]).is_absolute()
     assert train_main(["--resume", str(run)]) == 0  # finished: evaluates again, same result
+
+
+def test_finite_horizon_and_random_worlds_run_end_to_end(tmp_path):
+    from torch_irl.config import parse_config
+    from torch_irl.experiment import run
+
+    finite = {
+        "world": {"kind": "gridworld", "layout": ["S...", "...G"], "discount": 1.0, "horizon": 6},
+        "expert": {"policy": "soft", "temperature": 0.05, "n_demos": 30},
+        "trainer": {"name": "maxent", "max_steps": 3},
+        "evaluation": {"n_episodes": 20},
+    }
+    summary = run(parse_config(finite), tmp_path / "finite")
+    assert 0 <= summary["eval/success_rate"] <= 1 and summary["steps"] == 3
+    random = {
+        "world": {"kind": "random", "n_states": 20, "n_actions": 3, "branching": 3},
+        "expert": {"n_demos": 20, "max_length": 30},
+        "reward": {"model": "mlp", "hidden_sizes": [8]},
+        "trainer": {"name": "maxent", "max_steps": 3, "optimizer": "lbfgs", "lr": 1.0},
+    }
+    summary = run(parse_config(random), tmp_path / "random")
+    assert "eval/success_rate" not in summary and np.isfinite(summary["eval/evd"])

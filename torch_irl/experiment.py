@@ -259,6 +259,12 @@ def _evaluation_policy(setup: Setup, reward: torch.Tensor, policy: torch.Tensor)
     return value_iteration(setup.world.mdp, reward.cpu()).policy
 
 
+def _episode_limit(setup: Setup, policy: torch.Tensor) -> int:
+    """The evaluation step limit, capped by a time-indexed policy's horizon."""
+    limit = setup.config.evaluation.max_length
+    return min(limit, policy.shape[0]) if policy.ndim == 3 else limit
+
+
 def evaluate(setup: Setup, reward: torch.Tensor, policy: torch.Tensor) -> dict[str, float]:
     """The ``eval/`` metrics (docs/logging.md)."""
     world, cfg = setup.world, setup.config.evaluation
@@ -290,7 +296,7 @@ def evaluate(setup: Setup, reward: torch.Tensor, policy: torch.Tensor) -> dict[s
                 mdp,
                 pol,
                 n_episodes=cfg.n_episodes,
-                max_length=cfg.max_length,
+                max_length=_episode_limit(setup, pol),
                 generator=_seeded(setup.config, 6),
                 failure=failure,
             )
@@ -319,7 +325,7 @@ def _images(
         world.mdp,
         acting,
         10,
-        max_length=setup.config.evaluation.max_length,
+        max_length=_episode_limit(setup, acting),
         generator=_seeded(setup.config, 7),
     )
     for layer in layers:
