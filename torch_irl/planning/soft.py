@@ -234,6 +234,10 @@ class SoftValueIteration(nn.Module):
         mdp: the MDP.
         temperature, tol, max_iters, gradient: as :func:`soft_value_iteration`.
         warm_start: start each call from the last call's values.
+
+    Attributes:
+        warm_values: the (S,) values the next call starts from (None: zeros); part of a
+            trainer's checkpoint, so that a resumed run plans exactly as an uninterrupted one.
     """
 
     def __init__(
@@ -253,11 +257,11 @@ class SoftValueIteration(nn.Module):
         self.max_iters = max_iters
         self.gradient: Gradient = gradient
         self.warm_start = warm_start
-        self._values: torch.Tensor | None = None
+        self.warm_values: torch.Tensor | None = None
 
     def reset(self) -> None:
         """Forget the warm start."""
-        self._values = None
+        self.warm_values = None
 
     def forward(self, reward: torch.Tensor) -> PlanningResult:
         result = soft_value_iteration(
@@ -266,18 +270,18 @@ class SoftValueIteration(nn.Module):
             temperature=self.temperature,
             tol=self.tol,
             max_iters=self.max_iters,
-            values=self._values if self.warm_start else None,
+            values=self.warm_values if self.warm_start else None,
             gradient=self.gradient,
         )
         if self.warm_start and self.mdp.horizon is None:
-            self._values = result.values.detach()
+            self.warm_values = result.values.detach()
         return result
 
     def _apply(self, fn: Any, recurse: bool = True) -> SoftValueIteration:
         super()._apply(fn, recurse)
         self.mdp = self.mdp._map(fn)
-        if self._values is not None:
-            self._values = fn(self._values)
+        if self.warm_values is not None:
+            self.warm_values = fn(self.warm_values)
         return self
 
     def extra_repr(self) -> str:

@@ -268,7 +268,7 @@ class MaxEntIRL:
                 temperature=cfg.temperature,
                 tol=cfg.planner_tol,
                 max_iters=cfg.planner_max_iters,
-                values=self.planner._values,
+                values=self.planner.warm_values,
             ).policy
         plan = value_iteration if cfg.planner == "value_iteration" else policy_iteration
         return plan(self.mdp, r, tol=cfg.planner_tol).policy
@@ -404,7 +404,7 @@ class MaxEntIRL:
             "config": asdict(self.config),
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
-            "planner_values": self.planner._values,
+            "planner_values": self.planner.warm_values,
             "history": list(self.history),
         }
 
@@ -415,5 +415,5 @@ class MaxEntIRL:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         values = state["planner_values"]
-        self.planner._values = None if values is None else values.to(self.mdp.device)
+        self.planner.warm_values = None if values is None else values.to(self.mdp.device)
         self.history = list(state["history"])
