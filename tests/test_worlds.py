@@ -322,3 +322,8 @@ def test_pictures():
     assert text.splitlines()[1][1] == "T" and len(text.splitlines()) == 3
     with pytest.raises(ValueError, match="no grid"):
         render_world(random_mdp(4, 2, 2))
+
+
+def test_random_mdp_in_float32_is_valid_at_scale():
+    world = random_mdp(200_000, 5, 5, dtype=torch.float32)  # float32 draws can hit exact zeros
+    assert world.mdp.dtype == torch.float32 and torch.isfinite(world.mdp.prob).all()

@@ -36,8 +36,10 @@ def random_mdp(
             raise ValueError(f"{name} must be >= 1, got {value}")
     gen = generator if generator is not None else torch.Generator().manual_seed(0)
     next_state = torch.randint(n_states, (n_states, n_actions, branching), generator=gen)
-    weights = -torch.log(torch.rand(n_states, n_actions, branching, generator=gen, dtype=dtype))
-    prob = weights / weights.sum(-1, keepdim=True)
+    # Exponential(1) weights, drawn in float64 (a float32 uniform can be exactly 0).
+    u = torch.rand(n_states, n_actions, branching, generator=gen, dtype=torch.float64)
+    weights = -torch.log1p(-u)
+    prob = (weights / weights.sum(-1, keepdim=True)).to(dtype)
     initial = torch.full((n_states,), 1.0 / n_states, dtype=dtype)
     mdp = TabularMDP(next_state, prob, initial, discount=discount, horizon=horizon)
     reward = torch.randn(n_states, generator=gen, dtype=dtype)
