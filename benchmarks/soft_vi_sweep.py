@@ -15,16 +15,8 @@ import warnings
 
 import torch
 
-from torch_irl import TabularMDP, soft_value_iteration
-
-
-def random_mdp(n_states: int, n_actions: int, k: int, dtype: torch.dtype) -> TabularMDP:
-    gen = torch.Generator().manual_seed(0)
-    next_state = torch.randint(n_states, (n_states, n_actions, k), generator=gen)
-    prob = torch.rand(n_states, n_actions, k, generator=gen, dtype=dtype) + 0.01
-    prob /= prob.sum(-1, keepdim=True)
-    initial = torch.full((n_states,), 1.0 / n_states, dtype=dtype)
-    return TabularMDP(next_state, prob, initial, discount=0.9)
+from torch_irl import soft_value_iteration
+from torch_irl.envs import random_mdp
 
 
 def main() -> None:
@@ -45,7 +37,7 @@ def main() -> None:
     print("| S | forward ms/sweep | backward ms/sweep | bytes read/sweep | GB/s (fwd) |")
     print("|---:|---:|---:|---:|---:|")
     for n in args.sizes:
-        mdp = random_mdp(n, args.actions, args.successors, dtype)
+        mdp = random_mdp(n, args.actions, args.successors, features="gaussian", dtype=dtype).mdp
         reward = torch.randn(
             n, args.actions, dtype=dtype, generator=torch.Generator().manual_seed(1)
         )

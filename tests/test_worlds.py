@@ -325,5 +325,12 @@ def test_pictures():
 
 
 def test_random_mdp_in_float32_is_valid_at_scale():
-    world = random_mdp(200_000, 5, 5, dtype=torch.float32)  # float32 draws can hit exact zeros
+    # float32 uniforms can be exactly 0; one-hot features would need S² memory.
+    world = random_mdp(200_000, 5, 5, features="gaussian", dtype=torch.float32)
     assert world.mdp.dtype == torch.float32 and torch.isfinite(world.mdp.prob).all()
+    assert world.features.shape == (200_000, 8)
+    torch.testing.assert_close(
+        world.true_reward,
+        world.features
+        @ torch.linalg.lstsq(world.features, world.true_reward[:, None]).solution.squeeze(1),
+    )
