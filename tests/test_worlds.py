@@ -329,8 +329,6 @@ def test_random_mdp_in_float32_is_valid_at_scale():
     world = random_mdp(200_000, 5, 5, features="gaussian", dtype=torch.float32)
     assert world.mdp.dtype == torch.float32 and torch.isfinite(world.mdp.prob).all()
     assert world.features.shape == (200_000, 8)
-    torch.testing.assert_close(
-        world.true_reward,
-        world.features
-        @ torch.linalg.lstsq(world.features, world.true_reward[:, None]).solution.squeeze(1),
-    )
+    x = world.features.double()
+    fit = x @ torch.linalg.lstsq(x, world.true_reward.double()[:, None]).solution.squeeze(1)
+    torch.testing.assert_close(fit, world.true_reward.double(), rtol=0, atol=1e-4)  # linear
