@@ -94,6 +94,9 @@ class TabularMDP:
     allowed: torch.Tensor
     discount: float
     horizon: int | None
+    #: Whether any state is terminal / any action disallowed (kernels skip no-op masks).
+    has_terminal: bool
+    has_disallowed: bool
 
     def __init__(
         self,
@@ -214,6 +217,12 @@ class TabularMDP:
         self.allowed = allowed
         self.discount = float(discount)
         self.horizon = horizon
+        self._flags()
+
+    def _flags(self) -> None:
+        # Read on every sweep; computed once so that kernels skip masks that change nothing.
+        self.has_terminal = bool(self.terminal.any())
+        self.has_disallowed = not bool(self.allowed.all())
 
     # ----------------------------------------------------------------------------- shape
     @property
@@ -335,6 +344,7 @@ class TabularMDP:
         out.allowed = fn(self.allowed)
         out.discount = self.discount
         out.horizon = self.horizon
+        out._flags()
         return out
 
     def to(

@@ -74,14 +74,15 @@ def q_backup(mdp: TabularMDP, reward: torch.Tensor, next_values: torch.Tensor) -
         (S, A) action values.
     """
     q = reward + mdp.discount * mdp.expected_next(next_values)
-    q = torch.where(mdp.terminal[:, None], torch.zeros_like(q), q)
-    return q.masked_fill(~mdp.allowed, float("-inf"))
+    if mdp.has_terminal:
+        q = torch.where(mdp.terminal[:, None], torch.zeros_like(q), q)
+    if mdp.has_disallowed:
+        q = q.masked_fill(~mdp.allowed, float("-inf"))
+    return q
 
 
-def soft_values(
-    mdp: TabularMDP, q: torch.Tensor, temperature: float
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """V = τ log Σ_a exp(Q/τ) (0 on terminal states) and log π = log softmax(Q/τ).
+def soft_values(mdp: TabularMDP, q: torch.Tensor, temperature: float) -> torch.Tensor:
+    """V = τ log Σ_a exp(Q/τ), 0 on terminal states.
 
     Args:
         mdp: the MDP (for its terminal states).
@@ -89,12 +90,12 @@ def soft_values(
         temperature: τ > 0.
 
     Returns:
-        (values (..., S), log_policy (..., S, A)).
+        (..., S) values.
     """
-    scaled = q / temperature
-    values = temperature * torch.logsumexp(scaled, dim=-1)
-    values = torch.where(mdp.terminal, torch.zeros_like(values), values)
-    return values, torch.log_softmax(scaled, dim=-1)
+    values = temperature * torch.logsumexp(q / temperature, dim=-1)
+    if mdp.has_terminal:
+        values = torch.where(mdp.terminal, torch.zeros_like(values), values)
+    return values
 
 
 def hard_values(mdp: TabularMDP, q: torch.Tensor) -> torch.Tensor:

@@ -57,13 +57,13 @@ def _iterate(
     converged = False
     n = 0
     for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
-        v_new, _ = soft_values(mdp, q_backup(mdp, reward, v), temperature)
+        v_new = soft_values(mdp, q_backup(mdp, reward, v), temperature)
         converged = stopped(v_new.detach(), v.detach(), tol)
         v = v_new
         if converged:
             break
     q = q_backup(mdp, reward, v)
-    v, _ = soft_values(mdp, q, temperature)
+    v = soft_values(mdp, q, temperature)
     return v, q, n, converged
 
 
@@ -76,7 +76,7 @@ def _backward_induction(
     vs, qs = [], []
     for _ in range(mdp.horizon):
         q = q_backup(mdp, reward, v)
-        v, _ = soft_values(mdp, q, temperature)
+        v = soft_values(mdp, q, temperature)
         vs.append(v)
         qs.append(q)
     return torch.stack(vs[::-1]), torch.stack(qs[::-1])
