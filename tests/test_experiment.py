@@ -259,7 +259,7 @@ def test_finite_horizon_and_random_worlds_run_end_to_end(tmp_path):
         "world": {"kind": "random", "n_states": 20, "n_actions": 3, "branching": 3},
         "expert": {"n_demos": 20, "max_length": 30},
         "reward": {"model": "mlp", "hidden_sizes": [8]},
-        "trainer": {"name": "maxent", "max_steps": 3, "optimizer": "lbfgs", "lr": 1.0},
+        "trainer": {"name": "maxent", "max_steps": 3, "optimizer": "lbfgs", "lr": 0.1, "l2": 0.1},
     }
     summary = run(parse_config(random), tmp_path / "random")
     assert "eval/success_rate" not in summary and np.isfinite(summary["eval/evd"])

@@ -213,3 +213,22 @@ def test_non_finite_loss_stops_with_the_last_good_parameters():
         trainer.fit()
     assert "irl/visitation_gap_linf" in str(info.value)
     assert trainer.step == 3 and torch.isfinite(model.weight).all()
+
+
+def test_a_step_to_non_finite_parameters_is_undone():
+    world = random_mdp(6, 2, 2)
+    cfg = MaxEntConfig(optimizer="sgd", lr=0.1, max_steps=5, tol=0.0)
+    trainer = MaxEntIRL(world.mdp, world.features, LinearReward(6), _demos(world.mdp), config=cfg)
+    trainer.fit(steps=2)
+    good = trainer.model.weight.detach().clone()
+    step = trainer.optimizer.step
+
+    def overshoot(closure):  # what LBFGS can do: move after its last evaluation
+        step(closure)
+        with torch.no_grad():
+            trainer.model.weight[0] = float("inf")
+
+    trainer.optimizer.step = overshoot
+    with pytest.raises(TrainingDiverged, match="step 2: the optimiser stepped to non-finite"):
+        trainer.fit()
+    assert torch.equal(trainer.model.weight.detach(), good) and trainer.step == 2

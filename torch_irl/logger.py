@@ -8,6 +8,7 @@ and ``config``.
 from __future__ import annotations
 
 import sys
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -75,7 +76,16 @@ class RunLogger:
         """Log a histogram of every parameter, as ``params/<name>``."""
         if self.writer is not None:
             for name, p in model.named_parameters():
-                self.writer.add_histogram(f"params/{name}", p.detach().cpu(), step)
+                values = p.detach().cpu()
+                try:
+                    self.writer.add_histogram(f"params/{name}", values, step)
+                except ValueError:  # TensorBoard cannot bin non-finite or ~1e28 values
+                    warnings.warn(
+                        f"params/{name}: no histogram at step {step} (values span "
+                        f"{float(values.min()):.3g} to {float(values.max()):.3g})",
+                        RuntimeWarning,
+                        stacklevel=2,
+                    )
 
     def text(self, tag: str, text: str, step: int = 0) -> None:
         if self.writer is not None:

@@ -368,6 +368,10 @@ class MaxEntIRL:
             snapshot = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
             try:
                 self.optimizer.step(closure)
+                # An optimiser may step to non-finite parameters after its last evaluation
+                # (LBFGS moves without re-evaluating).
+                if not all(bool(torch.isfinite(p).all()) for p in self.model.parameters()):
+                    raise self._diverged("the optimiser stepped to non-finite parameters")
             except TrainingDiverged:
                 self.model.load_state_dict(snapshot)
                 raise
