@@ -176,6 +176,8 @@ def test_bad_input_is_a_clear_error():
         MaxEntConfig(optimizer="sgdd")
     with pytest.raises(ValueError, match="lr must be a positive number"):
         MaxEntConfig(lr=-1.0)
+    with pytest.raises(ValueError, match="trajectory 0 has 15 decisions, more than the horizon 4"):
+        MaxEntIRL(mdp.replace(horizon=4), world.features, LinearReward(6), demos)
 
 
 def test_disallowed_demo_action_is_an_error():

@@ -152,8 +152,19 @@ class ExpertVisitation:
     def from_demonstrations(
         cls, demos: Demonstrations, mdp: TabularMDP, *, state_action: bool = False
     ) -> ExpertVisitation:
-        """Empirical μ̃ and p̃₀ of validated demonstrations."""
+        """Empirical μ̃ and p̃₀ of validated demonstrations.
+
+        Raises:
+            ValueError: invalid demonstrations, or one longer than the MDP's horizon (its
+                later decisions would count in μ̃ but never in the learner's visitation).
+        """
         demos.validate(mdp)
+        if mdp.horizon is not None and int(demos.lengths.max()) > mdp.horizon:
+            i = int(demos.lengths.argmax())
+            raise ValueError(
+                f"trajectory {i} has {int(demos.lengths[i])} decisions, more than the horizon "
+                f"{mdp.horizon}"
+            )
         return cls(
             visitation=demos.visitation(mdp, state_action=state_action),
             start=demos.start_distribution(mdp.n_states, dtype=mdp.dtype).to(mdp.device),
