@@ -53,7 +53,16 @@ from torch_irl.rewards import LinearReward, MLPReward
 from torch_irl.trainers import TrainingDiverged
 from torch_irl.trainers.registry import TRAINERS, Trainer, TrainerInputs
 
-__all__ = ["CHECKPOINT_VERSION", "Setup", "build", "default_run_dir", "main", "run"]
+__all__ = [
+    "CHECKPOINT_VERSION",
+    "Setup",
+    "build",
+    "default_run_dir",
+    "evaluate",
+    "main",
+    "run",
+    "train_main",
+]
 
 #: Version of checkpoint.pt.
 CHECKPOINT_VERSION = 1
