@@ -50,6 +50,11 @@ class ConfigError(ValueError):
     """A configuration problem, with the file and key path in its message."""
 
 
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise ValueError(message)
+
+
 # ------------------------------------------------------------------------------ schema
 #: World kinds and the builder whose keyword arguments are their keys. ``gymnasium`` and
 #: ``file`` have fixed keys (see :class:`WorldConfig`).
@@ -101,6 +106,16 @@ class LearnerConfig:
     discount: float | None = None
     horizon: int | None = None
 
+    def __post_init__(self) -> None:
+        _require(
+            self.discount is None or 0.0 <= self.discount <= 1.0,
+            f"discount must lie in [0, 1], got {self.discount}",
+        )
+        _require(
+            self.horizon is None or self.horizon >= 0,
+            f"horizon must be >= 0 (0: infinite), got {self.horizon}",
+        )
+
 
 @dataclass(frozen=True)
 class ExpertConfig:
@@ -122,6 +137,18 @@ class ExpertConfig:
     max_length: int | None = None
     demos_file: str | None = None
     validation_fraction: float = 0.2
+
+    def __post_init__(self) -> None:
+        _require(self.temperature > 0, f"temperature must be positive, got {self.temperature}")
+        _require(self.n_demos >= 1, f"n_demos must be >= 1, got {self.n_demos}")
+        _require(
+            self.max_length is None or self.max_length >= 1,
+            f"max_length must be >= 1, got {self.max_length}",
+        )
+        _require(
+            0.0 <= self.validation_fraction < 1.0,
+            f"validation_fraction must lie in [0, 1), got {self.validation_fraction}",
+        )
 
 
 @dataclass(frozen=True)
@@ -158,6 +185,13 @@ class RewardConfig:
     hidden_sizes: tuple[int, ...] = (64, 64)
     activation: Literal["relu", "tanh", "elu", "softplus"] = "relu"
 
+    def __post_init__(self) -> None:
+        _require(self.init_scale >= 0, f"init_scale must be >= 0, got {self.init_scale}")
+        _require(
+            all(h >= 1 for h in self.hidden_sizes),
+            f"hidden_sizes must be positive, got {list(self.hidden_sizes)}",
+        )
+
 
 @dataclass(frozen=True)
 class TrainerSection:
@@ -187,6 +221,11 @@ class EvaluationConfig:
     max_length: int = 200
     temperature: float = 1.0
 
+    def __post_init__(self) -> None:
+        _require(self.n_episodes >= 1, f"n_episodes must be >= 1, got {self.n_episodes}")
+        _require(self.max_length >= 1, f"max_length must be >= 1, got {self.max_length}")
+        _require(self.temperature > 0, f"temperature must be positive, got {self.temperature}")
+
 
 @dataclass(frozen=True)
 class LoggingConfig:
@@ -205,6 +244,16 @@ class LoggingConfig:
     image_every: int = 0
     histogram_every: int = 25
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        _require(
+            self.checkpoint_every >= 1,
+            f"checkpoint_every must be >= 1, got {self.checkpoint_every}",
+        )
+        _require(self.image_every >= 0, f"image_every must be >= 0, got {self.image_every}")
+        _require(
+            self.histogram_every >= 0, f"histogram_every must be >= 0, got {self.histogram_every}"
+        )
 
 
 @dataclass(frozen=True)

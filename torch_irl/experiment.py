@@ -160,8 +160,6 @@ def _expert_policy(config: ExperimentConfig, world: World) -> torch.Tensor:
     expert = config.expert
     if expert.policy == "optimal":
         return value_iteration(world.mdp, world.true_reward).policy
-    if not expert.temperature > 0:
-        raise ConfigError("expert.temperature: must be positive")
     res = soft_value_iteration(world.mdp, world.true_reward, temperature=expert.temperature)
     if not res.converged:
         raise ConfigError(
@@ -183,8 +181,6 @@ def _demos(
         except (FileNotFoundError, ValueError) as err:
             raise ConfigError(f"expert.demos_file: {err}") from None
     else:
-        if expert.n_demos < 1:
-            raise ConfigError(f"expert.n_demos: must be >= 1, got {expert.n_demos}")
         length = expert.max_length or world.mdp.horizon or 100
         demos = rollout(
             world.mdp, policy, expert.n_demos, max_length=length, generator=_seeded(config, 2)
