@@ -1,6 +1,6 @@
 """End to end: plan on Sutton & Barto's 5×5 gridworld (Example 3.5) with every planner.
 
-Run with ``make run`` (or ``python examples/plan_gridworld.py``). Prints the optimal values
+Run with ``.venv/bin/python examples/plan_gridworld.py``. Prints the optimal values
 from value iteration and policy iteration, the soft values and policy, and checks the
 gradient identity ∂(p₀·V_soft)/∂r = state-action visitation of the soft-optimal policy.
 """
