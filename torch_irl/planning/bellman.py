@@ -14,6 +14,7 @@ import torch
 from torch_irl.mdp import TabularMDP
 
 __all__ = [
+    "EXACT_MAX_STATES",
     "PlanningResult",
     "default_tol",
     "greedy_policy",
@@ -24,6 +25,7 @@ __all__ = [
     "q_backup",
     "soft_values",
     "stopped",
+    "use_exact",
 ]
 
 
@@ -49,6 +51,17 @@ class PlanningResult:
     log_policy: torch.Tensor
     n_iters: int
     converged: bool
+
+
+#: Largest S for which ``method="auto"`` solves a dense linear system instead of iterating.
+EXACT_MAX_STATES = 2048
+
+
+def use_exact(mdp: TabularMDP, method: str) -> bool:
+    """Whether ``method`` ("auto", "exact" or "iterative") means a dense solve for this MDP."""
+    if method not in ("auto", "exact", "iterative"):
+        raise ValueError(f"method must be 'auto', 'exact' or 'iterative', got {method!r}")
+    return method == "exact" or (method == "auto" and mdp.n_states <= EXACT_MAX_STATES)
 
 
 def default_tol(dtype: torch.dtype) -> float:

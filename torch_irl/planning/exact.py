@@ -23,12 +23,10 @@ from torch_irl.planning.bellman import (
     policy_values,
     q_backup,
     stopped,
+    use_exact,
 )
 
 __all__ = ["policy_evaluation", "policy_iteration", "proper_policy", "value_iteration"]
-
-#: Largest S for which ``method="auto"`` solves the linear system exactly.
-EXACT_MAX_STATES = 2048
 
 EvaluationMethod = Literal["auto", "exact", "iterative"]
 
@@ -137,8 +135,7 @@ def policy_evaluation(
     """
     r = mdp.check_reward(reward)
     policy = mdp.check_policy(policy)
-    if method not in ("auto", "exact", "iterative"):
-        raise ValueError(f"method must be 'auto', 'exact' or 'iterative', got {method!r}")
+    exact = use_exact(mdp, method)  # validates method
     tol = default_tol(mdp.dtype) if tol is None else tol
     if mdp.horizon is not None:
         steps = policy if policy.ndim == 3 else policy.expand(mdp.horizon, -1, -1)
@@ -153,7 +150,6 @@ def policy_evaluation(
     if policy.ndim == 3:
         raise ValueError("a time-indexed policy needs a finite horizon")
 
-    exact = method == "exact" or (method == "auto" and mdp.n_states <= EXACT_MAX_STATES)
     if exact:
         v = _solve_values(mdp, r, policy)
         n, converged = 1, True

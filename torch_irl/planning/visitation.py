@@ -17,12 +17,9 @@ from typing import Literal
 import torch
 
 from torch_irl.mdp import TabularMDP
-from torch_irl.planning.bellman import default_tol, policy_matrix, stopped
+from torch_irl.planning.bellman import default_tol, policy_matrix, stopped, use_exact
 
 __all__ = ["discounted_occupancy", "finite_occupancy", "state_visitation"]
-
-#: Largest S for which ``method="auto"`` solves the linear system exactly.
-EXACT_MAX_STATES = 2048
 
 
 def _live(mdp: TabularMDP, x: torch.Tensor) -> torch.Tensor:
@@ -141,14 +138,13 @@ def state_visitation(
             converge (it does not reach a terminal state with probability 1).
     """
     policy = mdp.check_policy(policy)
+    exact = use_exact(mdp, method)  # validates method
     p0 = mdp.initial if initial is None else initial
     if not isinstance(p0, torch.Tensor) or tuple(p0.shape) != (mdp.n_states,):
         shape = tuple(p0.shape) if isinstance(p0, torch.Tensor) else type(p0).__name__
         raise ValueError(f"initial must have shape ({mdp.n_states},), got {shape}")
     p0 = p0.to(device=mdp.device, dtype=mdp.dtype)
     policy = torch.where(mdp.decides, policy, torch.zeros_like(policy))
-    if method not in ("auto", "exact", "iterative"):
-        raise ValueError(f"method must be 'auto', 'exact' or 'iterative', got {method!r}")
 
     if mdp.horizon is not None:
         sources = torch.zeros(mdp.horizon, mdp.n_states, dtype=mdp.dtype, device=mdp.device)
@@ -158,7 +154,7 @@ def state_visitation(
     if policy.ndim == 3:
         raise ValueError("a time-indexed policy needs a finite horizon")
 
-    if method == "exact" or (method == "auto" and mdp.n_states <= EXACT_MAX_STATES):
+    if exact:
         eye = torch.eye(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
         system = eye - mdp.discount * policy_matrix(mdp, policy).T
         try:
