@@ -16,6 +16,7 @@ from torch_irl.metrics import (
     negative_log_likelihood,
     policy_agreement,
     reward_correlation,
+    success_probability,
     success_rate,
     visitation_gap,
 )
@@ -92,3 +93,44 @@ def test_success_rate_on_deterministic_and_drone_worlds():
         failure=drone.info["failure"],
     )
     assert stats.success_rate == 1.0 and 0 < stats.mean_failures < 1
+
+
+def _backward_success(dense, pi, terminal, fail, fail_state, limit):
+    """P(success within the limit without failure) from each state, by backward recursion
+    over the remaining steps (numpy): f_k(s) = Σ_a π(a|s) Σ_s' P̃(s'|s, a) f_{k−1}(s'), where
+    P̃ removes the failure mass that lands in fail_state."""
+    clean = dense.copy()
+    if fail is not None:
+        clean[:, :, fail_state] -= fail
+    f = terminal.astype(float)
+    for _ in range(limit):
+        f = np.where(terminal, 1.0, np.einsum("sa,sat,t->s", pi, clean, f))
+    return f
+
+
+def test_success_probability_against_a_backward_recursion_and_sampling():
+    world = drone_world(layout=["P..S", ".T.D", "B..."], wind=0.2)
+    mdp = world.mdp
+    policy = soft_value_iteration(
+        mdp.replace(discount=0.95), world.true_reward, temperature=0.5
+    ).policy
+    dense, pi = as_numpy(mdp.to_dense()), as_numpy(policy)
+    terminal, p0 = as_numpy(mdp.terminal), as_numpy(mdp.initial)
+    fail, fail_state = as_numpy(world.info["failure"]), world.info["failure_state"]
+    for limit in (1, 5, 40):
+        plain = success_probability(mdp, policy, max_length=limit)
+        assert plain == pytest.approx(
+            p0 @ _backward_success(dense, pi, terminal, None, 0, limit), abs=1e-12
+        )
+        clean = success_probability(
+            mdp, policy, max_length=limit, failure=world.info["failure"], failure_state=fail_state
+        )
+        oracle = p0 @ _backward_success(dense, pi, terminal, fail, fail_state, limit)
+        assert clean == pytest.approx(oracle, abs=1e-12) and clean <= plain
+    sampled = success_rate(
+        mdp, policy, n_episodes=20_000, max_length=40, generator=torch.Generator().manual_seed(0)
+    ).success_rate
+    exact = success_probability(mdp, policy, max_length=40)
+    assert abs(sampled - exact) < 4 * np.sqrt(exact * (1 - exact) / 20_000) + 1e-9
+    with pytest.raises(ValueError, match="together"):
+        success_probability(mdp, policy, max_length=3, failure=world.info["failure"])

@@ -22,6 +22,7 @@ __all__ = [
     "negative_log_likelihood",
     "policy_agreement",
     "reward_correlation",
+    "success_probability",
     "success_rate",
     "visitation_gap",
 ]
@@ -47,10 +48,20 @@ def expected_return(
     *,
     initial: torch.Tensor | None = None,
 ) -> float:
-    """p₀ · V_π under ``reward`` (p₀ = ``mdp.initial`` unless given)."""
+    """p₀ · V_π under ``reward`` (p₀ = ``mdp.initial`` unless given).
+
+    Raises:
+        ValueError: the value is unbounded (a shortest-path policy that does not reach a
+            terminal state from every state) or its evaluation did not converge.
+    """
     p0 = mdp.initial if initial is None else _start(mdp, initial)
-    values = policy_evaluation(mdp, reward.detach(), policy.detach()).values
-    return float(p0 @ _start_values(values))
+    res = policy_evaluation(mdp, reward.detach(), policy.detach())
+    if not res.converged:
+        raise ValueError(
+            f"policy evaluation did not converge in {res.n_iters} sweeps (an improper policy "
+            "of a shortest path?)"
+        )
+    return float(p0 @ _start_values(res.values))
 
 
 @torch.no_grad()
@@ -199,3 +210,56 @@ def success_rate(
         mean_length=float(demos.lengths.double().mean()),
         mean_failures=fails,
     )
+
+
+@torch.no_grad()
+def success_probability(
+    mdp: TabularMDP,
+    policy: torch.Tensor,
+    *,
+    max_length: int,
+    initial: torch.Tensor | None = None,
+    failure: torch.Tensor | None = None,
+    failure_state: int | None = None,
+) -> float:
+    """The exact probability of reaching a terminal state within ``max_length`` decisions.
+
+    The forward pass D_{t+1}(s') = Σ_{s,a} D_t(s) π(a|s) P(s'|s, a) over non-terminal states,
+    summing the mass that enters a terminal state (no sampling noise, unlike
+    :func:`success_rate`).
+
+    Args:
+        mdp: the MDP (with terminal states).
+        policy: (S, A) or time-indexed (H, S, A) policy (H ≥ ``max_length``).
+        max_length: the step limit.
+        initial: start distribution (default ``mdp.initial``).
+        failure: optional (S, A) probability that a decision fails (the drone world's
+            ``info["failure"]``); with it, the probability of succeeding *without any
+            failure* (the drone's crash-free delivery rate).
+        failure_state: where a failure lands (the drone's ``info["failure_state"]``), whose
+            incoming mass includes the failures; required with ``failure``.
+
+    Raises:
+        ValueError: ``failure`` without ``failure_state``, or a time-indexed policy shorter
+            than ``max_length``.
+    """
+    if (failure is None) != (failure_state is None):
+        raise ValueError("give failure and failure_state together")
+    pi = mdp.check_policy(policy.detach())
+    if pi.ndim == 3 and pi.shape[0] < max_length:
+        raise ValueError(
+            f"the time-indexed policy has {pi.shape[0]} steps, fewer than {max_length}"
+        )
+    p0 = mdp.initial if initial is None else _start(mdp, initial)
+    done = float(p0[mdp.terminal].sum())
+    d = torch.where(mdp.terminal, torch.zeros_like(p0), p0)
+    for t in range(max_length):
+        step = pi[t] if pi.ndim == 3 else pi
+        mass = d[:, None] * torch.where(mdp.decides, step, torch.zeros_like(step))
+        arrive = mdp.push(mass)
+        if failure is not None:
+            lost = (mass * failure.to(device=mdp.device, dtype=mdp.dtype)).sum()
+            arrive[failure_state] = (arrive[failure_state] - lost).clamp(min=0.0)
+        done += float(arrive[mdp.terminal].sum())
+        d = torch.where(mdp.terminal, torch.zeros_like(arrive), arrive)
+    return done

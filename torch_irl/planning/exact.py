@@ -168,20 +168,30 @@ def policy_evaluation(
 
 
 def _solve_values(mdp: TabularMDP, r: torch.Tensor, policy: torch.Tensor) -> torch.Tensor:
-    """Solve (I − γ P_π) V = r_π with V = 0 on terminal states."""
+    """Solve (I − γ P_π) V = r_π with V = 0 on terminal states.
+
+    One step of iterative refinement estimates the solution's error; a value that is not
+    accurate to 1e-6 (relative) is refused rather than returned: the system is singular or
+    nearly so, which for a shortest path means a policy that (almost) never terminates.
+    """
     zeros = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
     r_pi = policy_values(mdp, policy, q_backup(mdp, r, zeros))
     eye = torch.eye(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
     system = eye - mdp.discount * policy_matrix(mdp, policy)
     improper = ValueError(
         "the policy does not reach a terminal state with probability 1 (an improper policy "
-        "of a shortest-path problem): its value is unbounded"
+        "of a shortest-path problem), or reaches it so slowly from some state that its "
+        "value cannot be computed accurately: the value is unbounded or numerically so"
     )
-    try:
-        v = torch.linalg.solve(system, r_pi)
-    except torch.linalg.LinAlgError as err:
-        raise improper from err
+    lu, pivots, info = torch.linalg.lu_factor_ex(system)
+    if int(info) != 0:  # an exactly singular system
+        raise improper
+    v = torch.linalg.lu_solve(lu, pivots, r_pi[:, None])[:, 0]
     if not bool(torch.isfinite(v).all()):
+        raise improper
+    correction = torch.linalg.lu_solve(lu, pivots, (r_pi - system @ v)[:, None])[:, 0]
+    scale = max(1.0, float(v.abs().max()))
+    if not bool(torch.isfinite(correction).all()) or float(correction.abs().max()) > 1e-6 * scale:
         raise improper
     return v
 
