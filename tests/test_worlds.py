@@ -13,9 +13,11 @@ from torch_irl.envs import drone_world, from_gymnasium, gridworld, objectworld, 
 from torch_irl.envs.render import ascii_world, render_world
 from torch_irl.features import (
     coordinate_features,
+    grid_waypoints,
     most_likely_successor,
     rbf_features,
     state_action_features,
+    successor_kernel_features,
 )
 
 MOVES = {0: (-1, 0), 1: (1, 0), 2: (0, 1), 3: (0, -1), 4: (0, 0)}
@@ -310,6 +312,69 @@ def test_features():
     assert sa.shape == (6, 5, 6) and torch.equal(sa[0, 2], world.features[east])
     with pytest.raises(ValueError, match="width must be positive"):
         rbf_features(coords, centres, width=0.0)
+
+
+def test_grid_waypoints_by_hand():
+    world = drone_world(layout=DRONE_MAP)  # 3x3 with one tree: 8 cells, 16 states
+    coords = world.coords
+    w = grid_waypoints(coords, every=2, include=[3, 0])
+    picked = [tuple(coords[s].tolist()) for s in w.tolist()]
+    # included first, in their order, then cells with odd row and odd column, both layers
+    assert w[:2].tolist() == [3, 0]
+    assert all(r % 2 == 1 and c % 2 == 1 for r, c, _ in picked[2:])
+    grid = [s for s in range(16) if coords[s, 0] % 2 == 1 and coords[s, 1] % 2 == 1]
+    assert sorted(w[2:].tolist()) == sorted(set(grid) - {3, 0})
+    everything = grid_waypoints(coords, every=1)
+    assert everything.tolist() == list(range(16))
+    with pytest.raises(ValueError, match="include: state 16 is outside"):
+        grid_waypoints(coords, include=[16])
+    with pytest.raises(ValueError, match="offset must lie in"):
+        grid_waypoints(coords, every=2, offset=2)
+
+
+def test_successor_kernel_features_match_a_loop_over_the_model():
+    world = drone_world(layout=["P..S", ".T.D", "B..."], wind=0.2)
+    mdp, coords = world.mdp, world.coords
+    dense = mdp.to_dense().numpy()
+    waypoints = [0, 5, 9, int(mdp.terminal.nonzero())]
+    c, gap = 0.3, 2.5
+    phi = successor_kernel_features(mdp, waypoints, coords=coords, c=c, layer_gap=gap)
+    index = successor_kernel_features(mdp, waypoints, encoding="index")
+    assert phi.shape == index.shape == (mdp.n_states, mdp.n_actions, 4)
+
+    def point(s):
+        r, col, layer = coords[s].tolist()
+        return np.array([r, col, gap * layer], dtype=float)
+
+    for s in range(mdp.n_states):
+        for a in range(mdp.n_actions):
+            if bool(mdp.terminal[s]) or not bool(mdp.allowed[s, a]):
+                y = s
+            else:
+                y = int(np.flatnonzero(dense[s, a] == dense[s, a].max())[0])  # lowest tie
+            for i, w in enumerate(waypoints):
+                k = math.exp(-c * float(((point(y) - point(w)) ** 2).sum()))
+                assert float(phi[s, a, i]) == pytest.approx(k if k >= 1e-12 else 0.0, abs=1e-15)
+                k = math.exp(-1e-4 * (y - w) ** 2)
+                assert float(index[s, a, i]) == pytest.approx(k, abs=1e-15)
+    # The default layer gap (rows + columns = 7 cells here) keeps the layers apart: a
+    # successor without the package barely sees the drop-off waypoint in the other layer.
+    apart = successor_kernel_features(mdp, waypoints, coords=coords, c=c)
+    y = torch.where(mdp.decides, most_likely_successor(mdp), torch.arange(mdp.n_states)[:, None])
+    empty = coords[y, 2] == 0
+    assert float(apart[..., 3][empty].max()) <= math.exp(-c * 7**2)
+    assert float(apart[..., 3][~empty].max()) > 0.01
+
+
+def test_gymnasium_grid_envs_get_coordinates():
+    gym = pytest.importorskip("gymnasium")
+    world = from_gymnasium(gym.make("FrozenLake-v1", map_name="4x4"), discount=0.9)
+    assert world.layout == ["SFFF", "FHFH", "FFFH", "HFFG"]
+    assert world.coords is not None and world.coords[6].tolist() == [1, 2]
+    # FrozenLake's action 2 is east: from (0, 0) its most likely successor is (0, 1).
+    assert world.action_names[2] == "east"
+    slip_free = from_gymnasium(gym.make("FrozenLake-v1", is_slippery=False), discount=0.9)
+    assert int(most_likely_successor(slip_free.mdp)[0, 2]) == 1
 
 
 def test_pictures():

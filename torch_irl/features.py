@@ -7,20 +7,33 @@ linear reward on one-hot features.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Literal
 
 import torch
 
 from torch_irl.mdp import TabularMDP
 
 __all__ = [
+    "DEFAULT_KERNEL_C",
+    "KERNEL_FLOOR",
     "coordinate_features",
+    "grid_waypoints",
     "most_likely_successor",
     "object_distance_features",
     "one_hot_features",
     "rbf_features",
     "state_action_features",
     "state_action_one_hot",
+    "successor_kernel_features",
 ]
+
+#: Kernel values below this are 0 in :func:`successor_kernel_features`.
+KERNEL_FLOOR = 1e-12
+#: Default c of :func:`successor_kernel_features`, per encoding: on coordinates (cell units)
+#: c = 0.5 is a kernel of width 1 cell (c = 1/(2·width²)), for waypoints every 2 cells; on
+#: raw state indices it is the drone study's 1e-4.
+DEFAULT_KERNEL_C = {"coordinates": 0.5, "index": 1e-4}
 
 
 def one_hot_features(n_states: int, *, dtype: torch.dtype = torch.float64) -> torch.Tensor:
@@ -131,3 +144,142 @@ def object_distance_features(
         return d
     thresholds = torch.arange(1, grid_size, dtype=dtype)
     return (d[:, :, None] < thresholds).to(dtype).reshape(x.shape[0], -1)
+
+
+def _check_coords(coords: torch.Tensor, n_states: int) -> torch.Tensor:
+    if not isinstance(coords, torch.Tensor) or coords.ndim != 2 or coords.shape[0] != n_states:
+        shape = tuple(coords.shape) if isinstance(coords, torch.Tensor) else type(coords)
+        raise ValueError(f"coords must have shape (S, d) with S = {n_states}, got {shape}")
+    if coords.shape[1] not in (2, 3):
+        raise ValueError(
+            f"coords must be (row, column) or (row, column, layer), got {coords.shape[1]} columns"
+        )
+    return coords
+
+
+def _check_states(states: torch.Tensor, n_states: int, what: str) -> torch.Tensor:
+    states = torch.as_tensor(states)
+    if states.ndim != 1 or states.dtype.is_floating_point or states.dtype == torch.bool:
+        raise ValueError(f"{what} must be a 1-D list of state indices, got {states.tolist()}")
+    bad = (states < 0) | (states >= n_states)
+    if bool(bad.any()):
+        s = int(states[bad][0])
+        raise ValueError(f"{what}: state {s} is outside the state space [0, {n_states})")
+    return states.to(torch.int64)
+
+
+def grid_waypoints(
+    coords: torch.Tensor, *, every: int = 2, offset: int | None = None, include: Sequence[int] = ()
+) -> torch.Tensor:
+    """Waypoint states for kernel features: ``include`` first, then every k-th row and column.
+
+    A state is a grid waypoint when row ≡ column ≡ ``offset`` (mod ``every``); for worlds with
+    a layer coordinate (the drone's carrying flag) every layer of such a cell is one. The
+    drone study used the pick-up and drop-off states and every second row and column
+    (``every=2``, ``offset=1``): 134 waypoints on its map.
+
+    Args:
+        coords: (S, 2) (row, column) or (S, 3) (row, column, layer) integer coordinates.
+        every: k ≥ 1, the spacing in cells.
+        offset: the residue of the chosen rows and columns (default k // 2, so that the
+            waypoints sit away from the top and left edges).
+        include: states that are always waypoints (e.g. the stations), kept in this order;
+            duplicates of grid waypoints are dropped.
+
+    Returns:
+        (F,) int64 state indices, ``include`` first, then grid waypoints in state order.
+
+    Raises:
+        ValueError: bad coordinates, ``every`` < 1, an offset outside [0, every), or an
+            included state outside the state space.
+    """
+    if not isinstance(coords, torch.Tensor) or coords.ndim != 2:
+        raise ValueError("coords must be an (S, 2) or (S, 3) tensor of grid coordinates")
+    coords = _check_coords(coords, coords.shape[0])
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    offset = every // 2 if offset is None else offset
+    if not 0 <= offset < every:
+        raise ValueError(f"offset must lie in [0, {every}), got {offset}")
+    first = _check_states(
+        torch.tensor(list(include), dtype=torch.int64), coords.shape[0], "include"
+    )
+    on_grid = ((coords[:, 0] % every) == offset) & ((coords[:, 1] % every) == offset)
+    order = dict.fromkeys([*first.tolist(), *on_grid.nonzero().squeeze(1).tolist()])
+    return torch.tensor(list(order), dtype=torch.int64)
+
+
+def successor_kernel_features(
+    mdp: TabularMDP,
+    waypoints: torch.Tensor | Sequence[int],
+    *,
+    coords: torch.Tensor | None = None,
+    encoding: Literal["coordinates", "index"] = "coordinates",
+    c: float | None = None,
+    layer_gap: float | None = None,
+) -> torch.Tensor:
+    """Gaussian-kernel state-action features φ_i(x, a) = exp(−c‖y(x, a) − y(w_i)‖²).
+
+    The drone study's apprenticeship features (after Hanawal et al.): y(x, a) encodes a
+    state-action pair by its most likely successor under the known model
+    (:func:`most_likely_successor`), and each waypoint state w_i is a kernel centre. Values lie
+    in (0, 1] (1 where the successor is the waypoint itself), the study's normalisation;
+    values below :data:`KERNEL_FLOOR` are set to 0 (the kernel is cut at 7.4 widths), since
+    arithmetic on the subnormal numbers that a Gaussian tail reaches is ~40 times slower.
+
+    Encodings of a state:
+
+    - ``"coordinates"`` (the study's stated intent): its grid coordinates in cell units,
+      (row, column), or (row, column, layer) where a third coordinate is a layer such as the
+      drone's carrying flag; layers are ``layer_gap`` cells apart.
+    - ``"index"`` (the study's code): the state index as one number, so that the kernel
+      compares index distances: on the drone world, index = 2·cell + carrying, a kernel
+      nearly blind to carrying whose neighbours across a row are ~2·columns apart.
+
+    Disallowed actions and terminal states are encoded by the state itself (their features
+    are never used: their probability is 0, or no decision is taken).
+
+    Args:
+        mdp: the MDP (its most likely successors).
+        waypoints: (F,) waypoint states (:func:`grid_waypoints`, or any list).
+        coords: (S, 2) or (S, 3) coordinates, required for ``"coordinates"``.
+        encoding: ``"coordinates"`` or ``"index"``.
+        c: the kernel's c > 0 (c = 1/(2·width²)); default :data:`DEFAULT_KERNEL_C`.
+        layer_gap: distance between layers in cells (default: rows + columns of the grid,
+            so that a waypoint acts on its own layer only; 1 is the raw carrying flag).
+
+    Returns:
+        (S, A, F) features in the MDP's dtype.
+
+    Raises:
+        ValueError: a waypoint outside the state space, no waypoints, an unknown encoding,
+            ``"coordinates"`` without coordinates, or a non-positive c or layer gap.
+    """
+    if encoding not in DEFAULT_KERNEL_C:
+        raise ValueError(f"encoding must be 'coordinates' or 'index', got {encoding!r}")
+    w = _check_states(torch.as_tensor(waypoints), mdp.n_states, "waypoints")
+    if w.numel() == 0:
+        raise ValueError("waypoints: give at least one waypoint state")
+    c = DEFAULT_KERNEL_C[encoding] if c is None else c
+    if not (isinstance(c, int | float) and math.isfinite(c) and c > 0):
+        raise ValueError(f"c must be a positive number, got {c!r}")
+    if encoding == "coordinates":
+        if coords is None:
+            raise ValueError(
+                "the 'coordinates' encoding needs grid coordinates, and this MDP has none; "
+                "use encoding='index' or pass coords"
+            )
+        points = _check_coords(coords, mdp.n_states).to(mdp.dtype).clone()
+        if points.shape[1] == 3:
+            span = float(points[:, 0].max() + points[:, 1].max() + 2)
+            gap = span if layer_gap is None else layer_gap
+            if not (math.isfinite(gap) and gap > 0):
+                raise ValueError(f"layer_gap must be positive, got {layer_gap!r}")
+            points[:, 2] *= gap
+    else:
+        points = torch.arange(mdp.n_states, dtype=mdp.dtype)[:, None]
+    y = most_likely_successor(mdp)
+    here = torch.arange(mdp.n_states, device=y.device)[:, None].expand_as(y)
+    y = torch.where(mdp.decides, y, here).cpu()
+    phi = rbf_features(points[y], points[w], width=math.sqrt(1.0 / (2.0 * c)))
+    return torch.where(phi < KERNEL_FLOOR, torch.zeros_like(phi), phi).to(mdp.device)

@@ -81,7 +81,8 @@ def drone_world(
     Returns:
         A :class:`World` with (S, A) ``true_reward``, features documented in
         ``docs/worlds/drone.md``, ``coords`` (S, 3) and ``layout``; ``info`` has the station
-        cells and the per-(s, a) ``failure`` probability (crash or hit).
+        cells, the per-(s, a) ``failure`` probability (crash or hit), the ``failure_state``
+        a failure lands in, and ``landmarks`` (the pick-up state).
 
     Raises:
         ValueError: a bad map (unknown character with row and column, not exactly one P, D
@@ -220,6 +221,8 @@ def _build(
         action_names=DRONE_ACTIONS,
         info={
             "pickup": (int(rows[pickup]), int(cols[pickup])),
+            "landmarks": [2 * pickup],  # (pick-up, not carrying): a kernel waypoint
+            "failure_state": 2 * base,  # where a crash or a hit lands
             "dropoff": (int(rows[dropoff]), int(cols[dropoff])),
             "base": (int(rows[base]), int(cols[base])),
             "shooters": find("S"),

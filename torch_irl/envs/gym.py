@@ -77,13 +77,52 @@ def from_gymnasium(
         terminal=terminal,
     )
     name = getattr(getattr(env, "spec", None), "id", None) or type(core).__name__
+    coords, layout = _grid(core, n_states)
     return World(
         name=str(name),
         mdp=mdp,
         true_reward=reward,
         features=one_hot_features(n_states, dtype=dtype),
-        action_names=tuple(str(a) for a in range(n_actions)),
+        coords=coords,
+        layout=layout,
+        action_names=_ACTION_NAMES.get(
+            type(core).__name__, tuple(str(a) for a in range(n_actions))
+        ),
     )
+
+
+#: Compass names of the toy-text grid envs' actions (Gymnasium's documented encodings).
+_ACTION_NAMES = {
+    "FrozenLakeEnv": ("west", "south", "east", "north"),
+    "CliffWalkingEnv": ("north", "east", "south", "west"),
+}
+
+
+def _grid(core: Any, n_states: int) -> tuple[torch.Tensor | None, list[str] | None]:
+    """(row, column) of each state and the map, for envs whose states are the cells of a
+    grid in row-major order (FrozenLake's ``nrow``/``ncol``, CliffWalking's ``shape``)."""
+    if hasattr(core, "nrow") and hasattr(core, "ncol"):
+        n_rows, n_cols = int(core.nrow), int(core.ncol)
+    elif isinstance(getattr(core, "shape", None), tuple) and len(core.shape) == 2:
+        n_rows, n_cols = (int(x) for x in core.shape)
+    else:
+        return None, None
+    if n_rows * n_cols != n_states:
+        return None, None
+    cells = torch.arange(n_states)
+    coords = torch.stack([cells // n_cols, cells % n_cols], dim=1)
+    desc = getattr(core, "desc", None)
+    if desc is not None and getattr(desc, "shape", None) == (n_rows, n_cols):
+        layout = [
+            "".join(c.decode() if isinstance(c, bytes) else str(c) for c in row) for row in desc
+        ]
+    else:
+        cliff = getattr(core, "_cliff", None)
+        layout = [
+            "".join("C" if cliff is not None and bool(cliff[r][c]) else "." for c in range(n_cols))
+            for r in range(n_rows)
+        ]
+    return coords, layout
 
 
 def _check_terminal_consistency(

@@ -143,6 +143,7 @@ def render_world(
             )
     if policy is not None:
         actions = _actions(world, policy)
+        ink = "white" if values is not None else "black"  # visible on the heatmap or on white
         for s in show.tolist():
             name = world.action_names[int(actions[s])] if world.action_names else ""
             r, c = int(coords[s, 0]), int(coords[s, 1])
@@ -156,10 +157,10 @@ def render_world(
                     head_width=0.2,
                     head_length=0.15,
                     length_includes_head=True,
-                    color="white",
+                    color=ink,
                 )
             else:
-                ax.plot(c, r, "o", color="white", markersize=3)
+                ax.plot(c, r, "o", color=ink, markersize=3)
     if trajectories is not None:
         for i in range(min(trajectories.n_trajectories, 20)):
             path = trajectories.states[i, : int(trajectories.lengths[i]) + 1]

@@ -25,7 +25,9 @@ class World:
             states, int64; None for worlds without a grid.
         layout: the map as a list of strings (row 0 first), None without a grid.
         action_names: one name per action.
-        info: world-specific extras (object placement, station cells, ...).
+        info: world-specific extras (object placement, station cells, ...). ``landmarks``,
+            where present, lists states of interest besides the terminal ones (the drone's
+            pick-up), which kernel features use as waypoints.
     """
 
     name: str
