@@ -14,11 +14,26 @@ from torch_irl.planning import (
     value_iteration,
 )
 from torch_irl.rewards import LinearReward, MLPReward
-from torch_irl.trainers import ExpertVisitation, MaxEntConfig, MaxEntIRL, MaxEntResult
+from torch_irl.trainers import (
+    SARSA,
+    ApprenticeshipConfig,
+    ApprenticeshipResult,
+    ExpertVisitation,
+    MaxEntConfig,
+    MaxEntIRL,
+    MaxEntResult,
+    QLearning,
+    RBFLogisticApprenticeship,
+    TDConfig,
+    TDResult,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "SARSA",
+    "ApprenticeshipConfig",
+    "ApprenticeshipResult",
     "Demonstrations",
     "ExpertVisitation",
     "LinearReward",
@@ -27,7 +42,11 @@ __all__ = [
     "MaxEntIRL",
     "MaxEntResult",
     "PlanningResult",
+    "QLearning",
+    "RBFLogisticApprenticeship",
     "SoftValueIteration",
+    "TDConfig",
+    "TDResult",
     "TabularMDP",
     "__version__",
     "metrics",

@@ -1,5 +1,11 @@
-"""Trainers: MaxEnt IRL (linear and deep, soft and classic)."""
+"""Trainers: MaxEnt IRL, the RBF-kernel logistic apprenticeship learner, SARSA and
+Q-learning; ``registry`` maps their names to configs and builders."""
 
+from torch_irl.trainers.apprenticeship import (
+    ApprenticeshipConfig,
+    ApprenticeshipResult,
+    RBFLogisticApprenticeship,
+)
 from torch_irl.trainers.maxent import (
     ExpertVisitation,
     MaxEntConfig,
@@ -8,12 +14,20 @@ from torch_irl.trainers.maxent import (
     TrainingDiverged,
     optimizer_class,
 )
+from torch_irl.trainers.model_free import SARSA, QLearning, TDConfig, TDResult
 
 __all__ = [
+    "SARSA",
+    "ApprenticeshipConfig",
+    "ApprenticeshipResult",
     "ExpertVisitation",
     "MaxEntConfig",
     "MaxEntIRL",
     "MaxEntResult",
+    "QLearning",
+    "RBFLogisticApprenticeship",
+    "TDConfig",
+    "TDResult",
     "TrainingDiverged",
     "optimizer_class",
 ]

@@ -17,10 +17,11 @@ from __future__ import annotations
 import difflib
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -33,6 +34,7 @@ from torch_irl.planning import (
     state_visitation,
     value_iteration,
 )
+from torch_irl.trainers.protocol import Logger
 
 __all__ = [
     "ExpertVisitation",
@@ -42,8 +44,6 @@ __all__ = [
     "TrainingDiverged",
     "optimizer_class",
 ]
-
-Logger = Callable[[int, Mapping[str, float]], None]
 
 
 class TrainingDiverged(FloatingPointError):
@@ -181,6 +181,7 @@ class MaxEntResult:
         history: one dict of logged metrics per step.
         converged: the visitation gap fell below ``tol`` within the budget.
         n_steps: optimiser steps taken in total.
+        metrics: the last step's metrics (for metrics.json).
     """
 
     reward: torch.Tensor
@@ -188,6 +189,7 @@ class MaxEntResult:
     history: list[dict[str, float]] = field(repr=False)
     converged: bool
     n_steps: int
+    metrics: dict[str, float] = field(default_factory=dict, repr=False)
 
 
 class MaxEntIRL:
@@ -403,12 +405,27 @@ class MaxEntIRL:
             history=list(self.history),
             converged=self.converged,
             n_steps=self.step,
+            metrics=dict(self.history[-1]) if self.history else {},
         )
 
     @property
     def done(self) -> bool:
         """Converged, or out of steps."""
         return self.converged or self.step >= self.config.max_steps
+
+    @property
+    def total_steps(self) -> int:
+        """The step budget, ``max_steps``."""
+        return self.config.max_steps
+
+    def named_parameters(self) -> Iterator[tuple[str, torch.Tensor]]:
+        """The reward model's parameters, for histograms."""
+        for name, p in self.model.named_parameters():
+            yield name, p.detach()
+
+    def figures(self) -> dict[str, np.ndarray]:
+        """None: MaxEnt's pictures are the reward and policy images the runner draws."""
+        return {}
 
     # --------------------------------------------------------------------- resume
     def state_dict(self) -> dict[str, Any]:

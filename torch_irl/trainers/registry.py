@@ -2,40 +2,27 @@
 
 A new trainer plugs in with one entry: ``TRAINERS["name"] = TrainerEntry(ConfigClass,
 build)``. The experiment reads the section ``trainer`` against ``ConfigClass`` and calls
-``build(inputs, config)``; the trainer it returns follows :class:`Trainer`.
+``build(inputs, config)``; the trainer it returns follows :class:`Trainer`, and ``fit``
+returns a :class:`TrainerResult`. Nothing else in the package knows a trainer's name.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import torch
 from torch import nn
 
 from torch_irl.data import Demonstrations
 from torch_irl.mdp import TabularMDP
+from torch_irl.trainers.apprenticeship import ApprenticeshipConfig, RBFLogisticApprenticeship
 from torch_irl.trainers.maxent import MaxEntConfig, MaxEntIRL
+from torch_irl.trainers.model_free import SARSA, QLearning, TDConfig
+from torch_irl.trainers.protocol import Logger, Trainer, TrainerResult
 
-__all__ = ["TRAINERS", "Trainer", "TrainerEntry", "TrainerInputs"]
-
-
-class Trainer(Protocol):
-    """What the experiment needs of a trainer."""
-
-    step: int
-    history: list[dict[str, float]]
-    logger: Callable[[int, Mapping[str, float]], None] | None
-
-    @property
-    def done(self) -> bool: ...
-
-    def fit(self, steps: int | None = None) -> Any: ...
-
-    def state_dict(self) -> dict[str, Any]: ...
-
-    def load_state_dict(self, state: Mapping[str, Any]) -> None: ...
+__all__ = ["TRAINERS", "Trainer", "TrainerEntry", "TrainerInputs", "TrainerResult"]
 
 
 @dataclass(frozen=True)
@@ -47,6 +34,8 @@ class TrainerInputs:
         features: (S, F) or (S, A, F) features.
         reward_model: the reward model (trainers without one ignore it).
         demos: the training demonstrations.
+        reward: the world's true reward, for trainers that learn from observed rewards (the
+            model-free baselines); IRL trainers never read it.
         logger: ``logger(step, metrics)``.
         generator: seeded random source for trainers that sample.
     """
@@ -55,7 +44,8 @@ class TrainerInputs:
     features: torch.Tensor
     reward_model: nn.Module
     demos: Demonstrations
-    logger: Callable[[int, Mapping[str, float]], None] | None
+    reward: torch.Tensor
+    logger: Logger | None
     generator: torch.Generator
 
 
@@ -78,6 +68,34 @@ def _build_maxent(inputs: TrainerInputs, config: MaxEntConfig) -> Trainer:
     )
 
 
+def _build_apprenticeship(inputs: TrainerInputs, config: ApprenticeshipConfig) -> Trainer:
+    return RBFLogisticApprenticeship(
+        inputs.mdp,
+        inputs.features,
+        inputs.demos,
+        config=config,
+        logger=inputs.logger,
+        generator=inputs.generator,
+    )
+
+
+def _model_free(cls: type[SARSA] | type[QLearning]) -> Callable[[TrainerInputs, Any], Trainer]:
+    def build(inputs: TrainerInputs, config: TDConfig) -> Trainer:
+        return cls(
+            inputs.mdp,
+            inputs.reward.to(device=inputs.mdp.device, dtype=inputs.mdp.dtype),
+            config=config,
+            demos=inputs.demos,
+            logger=inputs.logger,
+            generator=inputs.generator,
+        )
+
+    return build
+
+
 TRAINERS: dict[str, TrainerEntry] = {
     "maxent": TrainerEntry(MaxEntConfig, _build_maxent),
+    "apprenticeship": TrainerEntry(ApprenticeshipConfig, _build_apprenticeship),
+    "sarsa": TrainerEntry(TDConfig, _model_free(SARSA)),
+    "q_learning": TrainerEntry(TDConfig, _model_free(QLearning)),
 }

@@ -1,0 +1,107 @@
+"""Figures of a training run as (H, W, 3) uint8 RGB arrays (TensorBoard images, PNG files).
+
+matplotlib is imported when a figure is drawn, not with the package.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any, BinaryIO, cast
+
+import numpy as np
+
+__all__ = ["learning_curve", "save_png", "validation_curve"]
+
+
+def _canvas(width: float = 6.4, height: float = 3.6) -> tuple[Any, Any]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=100)
+    return fig, FigureCanvasAgg(fig)
+
+
+def _pixels(fig: Any, canvas: Any) -> np.ndarray:
+    fig.tight_layout()
+    canvas.draw()
+    return np.ascontiguousarray(np.asarray(canvas.buffer_rgba())[..., :3])
+
+
+def validation_curve(path: Sequence[dict[str, float]], chosen: int, label: str) -> np.ndarray:
+    """Hold-out log-loss and 0-1 error along a regularisation path, the chosen point marked
+    (the drone study's Fig. 4.5).
+
+    Args:
+        path: records with ``path/regularizer``, ``path/train_log_loss``,
+            ``path/validation_log_loss`` and ``path/validation_error``.
+        chosen: index of the chosen record.
+        label: the x-axis label (B or λ).
+    """
+    fig, canvas = _canvas()
+    x = np.array([p["path/regularizer"] for p in path])
+    order = np.argsort(x)
+    ax = fig.add_subplot(1, 1, 1)
+    for key, name, style in (
+        ("path/train_log_loss", "training log-loss", "--"),
+        ("path/validation_log_loss", "validation log-loss", "-"),
+    ):
+        y = np.array([p[key] for p in path])
+        ax.plot(x[order], y[order], style, marker="o", markersize=3, label=name)
+    err = ax.twinx()
+    y = np.array([p["path/validation_error"] for p in path])
+    err.plot(x[order], y[order], ":", marker="s", markersize=3, color="tab:red")
+    err.set_ylabel("validation 0-1 error", color="tab:red")
+    ax.axvline(x[chosen], color="grey", linewidth=0.8)
+    ax.set_xscale("symlog", linthresh=max(float(x[x > 0].min()) if (x > 0).any() else 1.0, 1e-12))
+    ax.set_xlabel(label)
+    ax.set_ylabel("mean negative log-likelihood")
+    ax.set_title(f"regularisation path: chosen {label.split()[0]} = {x[chosen]:.3g}", fontsize=9)
+    ax.legend(fontsize=8, loc="upper center")
+    return _pixels(fig, canvas)
+
+
+def learning_curve(
+    returns: np.ndarray, success: np.ndarray, *, title: str, window: int | None = None
+) -> np.ndarray:
+    """Return and success per episode, with a moving average (the drone study's Fig. 4.2).
+
+    Args:
+        returns: (E,) undiscounted return of each episode, in completion order.
+        success: (E,) 1 where the episode reached a terminal state.
+        title: the figure's title.
+        window: moving-average width (default E/50, at least 1).
+    """
+    fig, canvas = _canvas()
+    n = len(returns)
+    window = max(1, n // 50) if window is None else max(1, window)
+    episodes = np.arange(1, n + 1)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(episodes, returns, ".", markersize=1, alpha=0.25, color="tab:blue")
+    if n >= window:
+        kernel = np.ones(window) / window
+        smooth = np.convolve(returns, kernel, mode="valid")
+        ax.plot(episodes[window - 1 :], smooth, color="tab:blue", label=f"return ({window}-mean)")
+        rate = ax.twinx()
+        rate.plot(
+            episodes[window - 1 :],
+            np.convolve(success.astype(float), kernel, mode="valid"),
+            color="tab:green",
+        )
+        rate.set_ylim(-0.02, 1.02)
+        rate.set_ylabel("success rate", color="tab:green")
+    ax.set_xlabel("episode")
+    ax.set_ylabel("return per episode")
+    ax.set_title(title, fontsize=9)
+    if n >= window:
+        ax.legend(fontsize=8, loc="lower right")
+    return _pixels(fig, canvas)
+
+
+def save_png(path: str | os.PathLike[str], image: np.ndarray) -> None:
+    """Write an RGB array as a PNG, atomically."""
+    from matplotlib.image import imsave
+
+    from torch_irl.files import atomic_write
+
+    atomic_write(path, lambda f: imsave(cast(BinaryIO, f), image, format="png"))

@@ -1,0 +1,545 @@
+"""The RBF-kernel logistic apprenticeship learner of the drone-delivery study (after Hanawal,
+Liu, Zhu & Paschalidis, "Learning policies for Markov decision processes from data").
+
+The expert is modelled as a Boltzmann randomised stationary policy (the study's eq. 3.3)
+
+    μ_θ(a|x) = exp(θᵀφ(x, a)) / Σ_b exp(θᵀφ(x, b)),
+
+one θ shared by all actions, fitted to the expert's (state, action) samples by L1-regularised
+maximum likelihood (eqs. 3.4-3.5), either constrained, ‖θ‖₁ ≤ B, or penalised, λ‖θ‖₁. The
+regulariser is chosen as in the study's Algorithm 3: fit on a training split along a path
+B = 0, 1, 2, 4, …, C (or a λ grid), and keep the point with the lowest hold-out loss.
+No planner runs in the loop.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from torch_irl.convex import (
+    project_l1_ball,
+    proximal_gradient,
+    proximal_newton,
+    soft_threshold,
+)
+from torch_irl.data import Demonstrations
+from torch_irl.mdp import TabularMDP
+from torch_irl.trainers.protocol import Logger
+
+__all__ = [
+    "ApprenticeshipConfig",
+    "ApprenticeshipResult",
+    "RBFLogisticApprenticeship",
+    "boltzmann_policy",
+    "logistic_loss",
+    "logistic_loss_hessian",
+]
+
+
+@dataclass(frozen=True)
+class ApprenticeshipConfig:
+    """Hyper-parameters of :class:`RBFLogisticApprenticeship` (documented in
+    docs/algorithms/apprenticeship.md).
+
+    Attributes:
+        regularizer: ``"constraint"`` (‖θ‖₁ ≤ B, projected gradient onto the L1 ball, the
+            study's Algorithm 3) or ``"penalty"`` (mean NLL + λ‖θ‖₁, proximal gradient).
+        bounds: the B path, increasing and ≥ 0 (None: 0, 1, 2, 4, …, ``max_bound``).
+        max_bound: C, the last B of the default path.
+        lambdas: the λ grid, increasing and ≥ 0, solved from the largest (None: ``n_lambdas``
+            values log-spaced from λ_max·``lambda_ratio`` to λ_max, where λ_max =
+            ‖∇NLL(0)‖∞ is the smallest λ whose solution is θ = 0).
+        n_lambdas: size of the default λ grid.
+        lambda_ratio: λ_min/λ_max of the default λ grid, in (0, 1).
+        validation_fraction: share held out for choosing the regulariser, in (0, 1).
+        split: hold out whole ``"trajectories"`` or individual ``"samples"`` (the study's
+            split of its i.i.d. samples).
+        selection: choose by the hold-out ``"log_loss"`` (mean NLL) or 0-1 ``"error"``.
+        solver: ``"newton"`` (proximal Newton: FISTA / projected gradient on the exact
+            second-order model, then a line search) or ``"fista"`` (FISTA / accelerated
+            projected gradient on the loss itself).
+        tol: solve each point until the prox-gradient mapping ‖G(θ)‖∞ ≤ tol.
+        max_iters: most solver iterations per point (Newton or FISTA iterations).
+    """
+
+    regularizer: Literal["constraint", "penalty"] = "constraint"
+    bounds: tuple[float, ...] | None = None
+    max_bound: float = 65536.0
+    lambdas: tuple[float, ...] | None = None
+    n_lambdas: int = 25
+    lambda_ratio: float = 1e-6
+    validation_fraction: float = 0.3
+    split: Literal["trajectories", "samples"] = "trajectories"
+    selection: Literal["log_loss", "error"] = "log_loss"
+    solver: Literal["newton", "fista"] = "newton"
+    tol: float = 1e-8
+    max_iters: int = 500
+
+    def __post_init__(self) -> None:
+        if self.regularizer not in ("constraint", "penalty"):
+            raise ValueError(
+                f"regularizer must be 'constraint' or 'penalty', got {self.regularizer!r}"
+            )
+        for name, grid in (("bounds", self.bounds), ("lambdas", self.lambdas)):
+            if grid is None:
+                continue
+            values = list(grid)
+            if not values:
+                raise ValueError(f"{name} must not be empty")
+            if any(not (math.isfinite(v) and v >= 0) for v in values):
+                raise ValueError(f"{name} must be non-negative numbers, got {values}")
+            if any(b <= a for a, b in itertools.pairwise(values)):
+                raise ValueError(f"{name} must be strictly increasing, got {values}")
+        if not (math.isfinite(self.max_bound) and self.max_bound >= 1):
+            raise ValueError(f"max_bound must be a number >= 1, got {self.max_bound}")
+        if self.n_lambdas < 1:
+            raise ValueError(f"n_lambdas must be >= 1, got {self.n_lambdas}")
+        if not 0.0 < self.lambda_ratio < 1.0:
+            raise ValueError(f"lambda_ratio must lie in (0, 1), got {self.lambda_ratio}")
+        if not 0.0 < self.validation_fraction < 1.0:
+            raise ValueError(
+                f"validation_fraction must lie in (0, 1), got {self.validation_fraction}"
+            )
+        if self.split not in ("trajectories", "samples"):
+            raise ValueError(f"split must be 'trajectories' or 'samples', got {self.split!r}")
+        if self.selection not in ("log_loss", "error"):
+            raise ValueError(f"selection must be 'log_loss' or 'error', got {self.selection!r}")
+        if self.solver not in ("newton", "fista"):
+            raise ValueError(f"solver must be 'newton' or 'fista', got {self.solver!r}")
+        if not self.tol > 0 or self.max_iters < 1:
+            raise ValueError("tol must be positive and max_iters >= 1")
+
+    def path(self) -> list[float]:
+        """The regulariser values in solving order, from the most regularised (B increasing,
+        λ decreasing); the default λ grid is set by the data (see ``lambdas``)."""
+        if self.regularizer == "constraint":
+            if self.bounds is not None:
+                return [float(b) for b in self.bounds]
+            out = [0.0, 1.0]
+            while out[-1] * 2 < self.max_bound:
+                out.append(out[-1] * 2)
+            return out if out[-1] == self.max_bound else [*out, self.max_bound]
+        assert self.lambdas is not None  # the default grid needs the data: see the trainer
+        return sorted((float(v) for v in self.lambdas), reverse=True)
+
+
+# -------------------------------------------------------------------------- the maths
+def boltzmann_logits(
+    features: torch.Tensor, theta: torch.Tensor, allowed: torch.Tensor
+) -> torch.Tensor:
+    """z(x, a) = θᵀφ(x, a), −inf on disallowed actions; (..., A)."""
+    return (features @ theta).masked_fill(~allowed, float("-inf"))
+
+
+def boltzmann_policy(mdp: TabularMDP, features: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+    """μ_θ(a|x) ∝ exp(θᵀφ(x, a)) over allowed actions, (S, A).
+
+    Disallowed actions get probability 0; a terminal state's row (never used) is uniform over
+    its allowed actions, as for every planner's policy.
+    """
+    z = boltzmann_logits(features, theta, mdp.allowed)
+    z = torch.where(mdp.terminal[:, None] & mdp.allowed, torch.zeros_like(z), z)
+    return torch.softmax(z, dim=-1)
+
+
+@dataclass(frozen=True)
+class SampleCounts:
+    """(state, action) samples compressed to counts per visited state, with their features.
+
+    Attributes:
+        states: (M,) the distinct visited states.
+        counts: (M, A) how often each action was taken there.
+        features: (M, A, F) the features of those states.
+        allowed: (M, A) their allowed actions.
+        n: the number of samples, Σ counts.
+    """
+
+    states: torch.Tensor
+    counts: torch.Tensor
+    features: torch.Tensor
+    allowed: torch.Tensor
+    n: int
+
+    @classmethod
+    def of(
+        cls, states: torch.Tensor, actions: torch.Tensor, mdp: TabularMDP, features: torch.Tensor
+    ) -> SampleCounts:
+        """Count the samples ``(states[i], actions[i])`` of an MDP with (S, A, F) features."""
+        flat = torch.zeros(mdp.n_states * mdp.n_actions, dtype=mdp.dtype)
+        flat.index_add_(
+            0, states * mdp.n_actions + actions, torch.ones(len(states), dtype=mdp.dtype)
+        )
+        table = flat.reshape(mdp.n_states, mdp.n_actions)
+        visited = (table.sum(-1) > 0).nonzero().squeeze(1).to(mdp.device)
+        return cls(
+            visited,
+            table.to(mdp.device)[visited],
+            features[visited],
+            mdp.allowed[visited],
+            len(states),
+        )
+
+
+def logistic_loss(theta: torch.Tensor, data: SampleCounts) -> tuple[float, torch.Tensor]:
+    """The mean negative log-likelihood −(1/n) Σ_i log μ_θ(a_i|x_i) and its gradient.
+
+    ∇ = (1/n) Σ_x Σ_a (n_x μ_θ(a|x) − n_{x,a}) φ(x, a), with n_{x,a} the sample counts.
+
+    Args:
+        theta: (F,) parameters.
+        data: the samples as :class:`SampleCounts`.
+    """
+    value, grad, _ = _logistic(theta, data, hessian=False)
+    return value, grad
+
+
+def logistic_loss_hessian(
+    theta: torch.Tensor, data: SampleCounts
+) -> tuple[float, torch.Tensor, torch.Tensor]:
+    """:func:`logistic_loss` and its Hessian, (F, F):
+
+    H = (1/n) Σ_x n_x (Σ_a μ(a|x) φ(x, a)φ(x, a)ᵀ − φ̄_x φ̄_xᵀ),   φ̄_x = Σ_a μ(a|x) φ(x, a).
+    """
+    value, grad, hess = _logistic(theta, data, hessian=True)
+    assert hess is not None
+    return value, grad, hess
+
+
+def _logistic(
+    theta: torch.Tensor, data: SampleCounts, *, hessian: bool
+) -> tuple[float, torch.Tensor, torch.Tensor | None]:
+    log_mu = torch.log_softmax(boltzmann_logits(data.features, theta, data.allowed), dim=-1)
+    picked = torch.where(data.counts > 0, data.counts * log_mu, torch.zeros_like(log_mu))
+    value = -float(picked.sum()) / data.n
+    visits = data.counts.sum(-1, keepdim=True)
+    mu = log_mu.exp()
+    n_features = data.features.shape[-1]
+    flat = data.features.reshape(-1, n_features)
+    grad = ((visits * mu - data.counts).reshape(-1) @ flat) / data.n
+    if not hessian:
+        return value, grad, None
+    weighted = (visits * mu).reshape(-1, 1) * flat
+    mean = torch.einsum("ma,maf->mf", mu, data.features)
+    hess = (flat.T @ weighted - mean.T @ (visits * mean)) / data.n
+    return value, grad, 0.5 * (hess + hess.T)
+
+
+def zero_one_error(theta: torch.Tensor, data: SampleCounts) -> float:
+    """Share of samples whose action is not the policy's most likely one (lowest on ties)."""
+    best = boltzmann_logits(data.features, theta, data.allowed).argmax(-1)
+    return 1.0 - float(data.counts.gather(1, best[:, None]).sum()) / data.n
+
+
+# ------------------------------------------------------------------------ the trainer
+@dataclass(frozen=True)
+class ApprenticeshipResult:
+    """What :meth:`RBFLogisticApprenticeship.fit` returns.
+
+    Attributes:
+        theta: (F,) the chosen θ̂.
+        policy: (S, A) its Boltzmann policy μ_θ̂.
+        path: one record per regulariser value, in solving order (keys as the ``path/``
+            metrics of docs/algorithms/apprenticeship.md).
+        chosen: index of the chosen point in ``path`` (−1 before any point is solved).
+        regularizer: the chosen B or λ.
+        history: the logged metrics per step (one step per path point).
+        converged: every solved point met the tolerance.
+        n_steps: path points solved.
+        metrics: the chosen point's metrics (for metrics.json).
+    """
+
+    theta: torch.Tensor
+    policy: torch.Tensor
+    path: list[dict[str, float]] = field(repr=False)
+    chosen: int
+    regularizer: float
+    history: list[dict[str, float]] = field(repr=False)
+    converged: bool
+    n_steps: int
+    metrics: dict[str, float] = field(repr=False)
+
+    @property
+    def reward(self) -> None:
+        """None: this learner yields a policy, not a reward."""
+        return None
+
+
+class RBFLogisticApprenticeship:
+    """Learn a Boltzmann policy from the expert's (state, action) samples.
+
+    Args:
+        mdp: the MDP (its allowed actions and terminal states; the model is not used
+            beyond the features).
+        features: (S, A, F) state-action features, e.g.
+            :func:`torch_irl.features.successor_kernel_features`.
+        demos: the expert's demonstrations (validated against the MDP).
+        config: hyper-parameters.
+        logger: optional ``logger(step, metrics)`` called after every path point.
+        generator: random source of the train/validation split (default seed 0).
+
+    Raises:
+        ValueError: features that are not (S, A, F), empty demonstrations, samples with a
+            single distinct action, or a split that leaves a side empty.
+        TypeError: features of another dtype than the MDP's.
+    """
+
+    def __init__(
+        self,
+        mdp: TabularMDP,
+        features: torch.Tensor,
+        demos: Demonstrations,
+        *,
+        config: ApprenticeshipConfig | None = None,
+        logger: Logger | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        self.config = config if config is not None else ApprenticeshipConfig()
+        if not isinstance(features, torch.Tensor):
+            raise TypeError(f"features must be a torch.Tensor, got {type(features).__name__}")
+        if features.ndim != 3 or tuple(features.shape[:2]) != (mdp.n_states, mdp.n_actions):
+            raise ValueError(
+                f"the apprenticeship learner needs state-action features (S, A, F) with "
+                f"S = {mdp.n_states}, A = {mdp.n_actions}; got {tuple(features.shape)} (use "
+                "successor_kernel_features, or features.kind: kernel in a config)"
+            )
+        if features.dtype != mdp.dtype:
+            raise TypeError(f"features have dtype {features.dtype} but the MDP has {mdp.dtype}")
+        demos.validate(mdp)
+        states, actions = demos.pairs()
+        if states.numel() == 0:
+            raise ValueError("the demonstrations have no (state, action) samples")
+        if int(actions.unique().numel()) < 2:
+            raise ValueError(
+                f"every sample takes action {int(actions[0])}: with a single distinct action "
+                "the likelihood grows without bound and no regulariser can be chosen"
+            )
+        self.mdp, self.features, self.logger = mdp, features, logger
+        gen = generator if generator is not None else torch.Generator().manual_seed(0)
+        train, validation = self._split(demos, gen)
+        self.train = SampleCounts.of(*train, mdp, features)
+        self.validation = SampleCounts.of(*validation, mdp, features)
+        self.regularizers = self._path()
+        self.step = 0
+        self.thetas: list[torch.Tensor] = []
+        self.path: list[dict[str, float]] = []
+        self.history: list[dict[str, float]] = []
+        self._lipschitz = 1.0
+
+    def _split(
+        self, demos: Demonstrations, gen: torch.Generator
+    ) -> tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+        cfg = self.config
+        if cfg.split == "trajectories":
+            a, b = demos.split(cfg.validation_fraction, generator=gen)
+            return a.pairs(), b.pairs()
+        states, actions = demos.pairs()
+        n_val = round(cfg.validation_fraction * len(states))
+        if n_val == 0 or n_val == len(states):
+            raise ValueError(
+                f"a validation fraction of {cfg.validation_fraction} of {len(states)} samples "
+                "leaves one side empty"
+            )
+        order = torch.randperm(len(states), generator=gen)
+        keep, held = order[n_val:], order[:n_val]
+        return (states[keep], actions[keep]), (states[held], actions[held])
+
+    def _path(self) -> list[float]:
+        cfg = self.config
+        if cfg.regularizer == "constraint" or cfg.lambdas is not None:
+            return cfg.path()
+        zero = torch.zeros(self.features.shape[-1], dtype=self.mdp.dtype, device=self.mdp.device)
+        lam_max = float(self._loss(zero)[1].abs().max())
+        grid = np.geomspace(lam_max * cfg.lambda_ratio, lam_max, cfg.n_lambdas)
+        return [float(v) for v in grid[::-1]]
+
+    # ---------------------------------------------------------------------- pieces
+    def _loss(
+        self, theta: torch.Tensor, data: SampleCounts | None = None
+    ) -> tuple[float, torch.Tensor]:
+        return logistic_loss(theta, data or self.train)
+
+    def _solve(self, value: float, start: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """Solve one path point from ``start``; the solver works on NumPy vectors."""
+        cfg = self.config
+        constrained = cfg.regularizer == "constraint"
+
+        def prox(v: np.ndarray, step: float) -> np.ndarray:
+            return project_l1_ball(v, value) if constrained else soft_threshold(v, value * step)
+
+        def penalty(x: np.ndarray) -> float:
+            return 0.0 if constrained else value * float(np.abs(x).sum())
+
+        def torch_theta(x: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(x).to(device=self.mdp.device, dtype=self.mdp.dtype)
+
+        def smooth(x: np.ndarray) -> tuple[float, np.ndarray]:
+            loss, grad = logistic_loss(torch_theta(x), self.train)
+            return loss, grad.cpu().double().numpy()
+
+        def twice(x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+            loss, grad, hess = logistic_loss_hessian(torch_theta(x), self.train)
+            return loss, grad.cpu().double().numpy(), hess.cpu().double().numpy()
+
+        x0 = start.cpu().double().numpy()
+        x0 = project_l1_ball(x0, value) if constrained else x0
+        if cfg.solver == "newton":
+            res = proximal_newton(
+                twice,
+                prox,
+                x0,
+                penalty=penalty,
+                indicator=constrained,
+                tol=cfg.tol,
+                max_iters=cfg.max_iters,
+            )
+        else:
+            res = proximal_gradient(
+                smooth,
+                prox,
+                x0,
+                penalty=penalty,
+                tol=cfg.tol,
+                max_iters=cfg.max_iters,
+                lipschitz=self._lipschitz,
+            )
+        self._lipschitz = res.lipschitz
+        theta = torch_theta(res.x)
+        return theta, {
+            "path/objective": res.value + penalty(res.x),
+            "path/optimality": res.optimality,
+            "path/n_iters": float(res.n_iters),
+            "path/converged": float(res.converged),
+        }
+
+    def _record(self, index: int, theta: torch.Tensor, info: dict[str, float]) -> dict[str, float]:
+        return {
+            "path/index": float(index),
+            "path/regularizer": self.regularizers[index],
+            "path/train_log_loss": self._loss(theta)[0],
+            "path/validation_log_loss": self._loss(theta, self.validation)[0],
+            "path/train_error": zero_one_error(theta, self.train),
+            "path/validation_error": zero_one_error(theta, self.validation),
+            "path/l1_norm": float(theta.abs().sum()),
+            "path/nonzeros": float((theta != 0).sum()),
+            **info,
+        }
+
+    def chosen(self) -> int:
+        """Index of the solved point with the lowest hold-out criterion (the most regularised
+        among ties), or −1 before any point is solved."""
+        if not self.path:
+            return -1
+        key = (
+            "path/validation_log_loss"
+            if self.config.selection == "log_loss"
+            else "path/validation_error"
+        )
+        scores = [p[key] for p in self.path]
+        return int(np.argmin(scores))  # the first minimum
+
+    # ------------------------------------------------------------------------ loop
+    @property
+    def total_steps(self) -> int:
+        """The number of path points."""
+        return len(self.regularizers)
+
+    @property
+    def done(self) -> bool:
+        """Every path point is solved."""
+        return self.step >= self.total_steps
+
+    def fit(self, steps: int | None = None) -> ApprenticeshipResult:
+        """Solve the remaining path points (at most ``steps`` more now), warm-starting each
+        from the previous solution, then choose the best on the hold-out split."""
+        stop = self.total_steps if steps is None else min(self.total_steps, self.step + steps)
+        while self.step < stop:
+            start_time = time.perf_counter()
+            start = (
+                self.thetas[-1]
+                if self.thetas
+                else torch.zeros(self.features.shape[-1], dtype=self.mdp.dtype)
+            )
+            theta, info = self._solve(self.regularizers[self.step], start.to(self.mdp.device))
+            record = self._record(self.step, theta, info)
+            self.thetas.append(theta.detach().cpu())
+            self.path.append(record)
+            self.step += 1
+            metrics = {
+                "train/loss": record["path/objective"],
+                **record,
+                "time/step_seconds": time.perf_counter() - start_time,
+            }
+            self.history.append(metrics)
+            if self.logger is not None:
+                self.logger(self.step, metrics)
+        return self.result()
+
+    def result(self) -> ApprenticeshipResult:
+        """The current result (the best point among those solved so far)."""
+        best = self.chosen()
+        theta = (
+            self.thetas[best]
+            if best >= 0
+            else torch.zeros(self.features.shape[-1], dtype=self.mdp.dtype)
+        )
+        theta = theta.to(self.mdp.device)
+        metrics = {} if best < 0 else {**self.path[best], "selection/index": float(best)}
+        return ApprenticeshipResult(
+            theta=theta,
+            policy=boltzmann_policy(self.mdp, self.features, theta),
+            path=list(self.path),
+            chosen=best,
+            regularizer=self.regularizers[best] if best >= 0 else math.nan,
+            history=list(self.history),
+            converged=all(p["path/converged"] == 1.0 for p in self.path),
+            n_steps=self.step,
+            metrics=metrics,
+        )
+
+    def named_parameters(self) -> Iterator[tuple[str, torch.Tensor]]:
+        """The chosen θ̂, for histograms."""
+        yield "theta", self.result().theta
+
+    def figures(self) -> dict[str, np.ndarray]:
+        """The validation curve along the path (the study's Fig. 4.5), once a point is solved."""
+        if not self.path:
+            return {}
+        from torch_irl.plots import validation_curve
+
+        label = "B (‖θ‖₁ ≤ B)" if self.config.regularizer == "constraint" else "λ"
+        return {"validation_curve": validation_curve(self.path, self.chosen(), label)}
+
+    # --------------------------------------------------------------------- resume
+    def state_dict(self) -> dict[str, Any]:
+        """The solved points (θ per point and its record), the step and the step-size constant."""
+        return {
+            "step": self.step,
+            "config": asdict(self.config),
+            "regularizers": list(self.regularizers),
+            "thetas": [t.clone() for t in self.thetas],
+            "path": [dict(p) for p in self.path],
+            "history": [dict(h) for h in self.history],
+            "lipschitz": self._lipschitz,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict` output (from a trainer built with the same arguments).
+
+        Raises:
+            ValueError: the saved path differs from this trainer's.
+        """
+        if list(state["regularizers"]) != self.regularizers:
+            raise ValueError("the saved regulariser path differs from this trainer's")
+        self.step = int(state["step"])
+        self.thetas = [t.clone() for t in state["thetas"]]
+        self.path = [dict(p) for p in state["path"]]
+        self.history = [dict(h) for h in state["history"]]
+        self._lipschitz = float(state["lipschitz"])
