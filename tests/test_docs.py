@@ -75,7 +75,7 @@ def test_shell_commands_in_the_docs_name_real_targets_configs_and_keys():
     import shlex
 
     from torch_irl.config import load_config
-    from torch_irl.experiment import _parser
+    from torch_irl.experiment.cli import parser as _parser
 
     targets = set(re.findall(r"^([\w-]+):", (ROOT / "Makefile").read_text(), re.M))
     checked = 0

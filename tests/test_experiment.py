@@ -20,8 +20,7 @@ from torch_irl.experiment import train_main
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
-TINY = [
-    "trainer.max_steps=3",
+COMMON = [
     "expert.n_demos=20",
     "evaluation.n_episodes=20",
     "evaluation.max_length=50",
@@ -29,15 +28,25 @@ TINY = [
     "logging.image_every=2",
     "logging.histogram_every=2",
 ]
+#: A tiny budget per trainer (its own keys).
+TINY = {
+    "maxent": ["trainer.max_steps=3"],
+    "apprenticeship": ["trainer.bounds=[0.0, 1.0, 4.0]"],
+    "sarsa": ["trainer.n_episodes=40", "trainer.max_episode_steps=50", "trainer.n_parallel=8"],
+}
 RUN_FILES = {
     "config.yaml",
     "checkpoint.pt",
     "metrics.json",
-    "reward.pt",
     "policy.pt",
+    "parameters.pt",
     "demos_train.npz",
     "tensorboard",
 }
+
+
+def _trainer(config: Path) -> str:
+    return yaml.safe_load(config.read_text())["trainer"]["name"]
 
 
 def test_the_shipped_configs_are_the_documented_ones():
@@ -49,24 +58,44 @@ def test_the_shipped_configs_are_the_documented_ones():
         "drone_maxent",
         "frozenlake_maxent",
         "gridworld_demos_file",
+        "drone_apprenticeship",
+        "drone_sarsa",
+        "drone_sarsa_from_expert",
+        "cliffwalking_sarsa",
     }
+    quickstart = (ROOT / "docs" / "quickstart.md").read_text()
+    assert all(f"`{p.name}`" in quickstart for p in CONFIGS)
 
 
 @pytest.mark.parametrize("config", CONFIGS, ids=lambda p: p.stem)
 def test_every_shipped_config_runs_end_to_end(config, tmp_path, capsys):
-    overrides = [o for o in TINY if not (config.stem == "gridworld_demos_file" and "n_demos" in o)]
+    trainer = _trainer(config)
+    overrides = [
+        o for o in COMMON if not (config.stem == "gridworld_demos_file" and "n_demos" in o)
+    ]
     args = [str(config), "--run-dir", str(tmp_path / "run")]
-    for o in overrides:
+    for o in overrides + TINY[trainer]:
         args += ["--set", o]
     assert train_main(args) == 0
     run = tmp_path / "run"
-    assert {p.name for p in run.iterdir()} >= RUN_FILES
+    files = {p.name for p in run.iterdir()}
+    assert files >= RUN_FILES
     metrics = json.loads((run / "metrics.json").read_text())
-    assert metrics["steps"] <= 3 and np.isfinite(metrics["eval/evd"])
-    resolved = yaml.safe_load((run / "config.yaml").read_text())
-    assert resolved["trainer"]["max_steps"] == 3
-    reward = torch.load(run / "reward.pt")
-    assert reward.ndim in (1, 2) and torch.isfinite(reward).all()
+    assert np.isfinite(metrics["eval/policy_agreement"])
+    policy = torch.load(run / "policy.pt")
+    torch.testing.assert_close(
+        policy.sum(-1)[policy.sum(-1) > 0], torch.ones_like(policy.sum(-1)[policy.sum(-1) > 0])
+    )
+    if trainer == "maxent":
+        assert metrics["steps"] <= 3 and np.isfinite(metrics["eval/evd"])
+        reward = torch.load(run / "reward.pt")
+        assert reward.ndim in (1, 2) and torch.isfinite(reward).all()
+    else:  # a policy learner: no reward, the reward metrics skipped with a reason
+        assert "reward.pt" not in files
+        for key in ("eval/evd", "eval/reward_correlation"):
+            assert key not in metrics and "policy, not a reward" in metrics["skipped"][key]
+        figure = "validation_curve.png" if trainer == "apprenticeship" else "learning_curve.png"
+        assert figure in files
     assert "run directory" in capsys.readouterr().out
 
 
@@ -74,18 +103,29 @@ def _cli(args, **kw):
     return subprocess.Popen([sys.executable, str(ROOT / "train.py"), *args], **kw)
 
 
-def test_resume_after_a_kill_ends_with_the_uninterrupted_parameters(tmp_path):
-    config = ROOT / "configs" / "gridworld_maxent.yaml"
-    common = [
-        "--set",
-        "trainer.max_steps=60",
-        "--set",
-        "trainer.tol=0",
-        "--set",
-        "logging.checkpoint_every=5",
-        "--set",
-        "logging.image_every=0",
-    ]
+RESUMED = {
+    "gridworld_maxent": ["trainer.max_steps=60", "trainer.tol=0", "logging.checkpoint_every=5"],
+    "drone_sarsa": [
+        "trainer.n_episodes=3000",
+        "trainer.max_episode_steps=300",
+        "logging.checkpoint_every=2",
+        "expert.n_demos=20",
+        "evaluation.n_episodes=50",
+    ],
+    "drone_apprenticeship": [
+        "logging.checkpoint_every=2",
+        "expert.n_demos=120",
+        "evaluation.n_episodes=50",
+    ],
+}
+
+
+@pytest.mark.parametrize("name", list(RESUMED))
+def test_resume_after_a_kill_ends_with_the_uninterrupted_parameters(tmp_path, name):
+    config = ROOT / "configs" / f"{name}.yaml"
+    common = []
+    for o in [*RESUMED[name], "logging.image_every=0"]:
+        common += ["--set", o]
     full = tmp_path / "full"
     assert _cli([str(config), "--run-dir", str(full), *common]).wait(timeout=600) == 0
 
@@ -102,14 +142,16 @@ def test_resume_after_a_kill_ends_with_the_uninterrupted_parameters(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     state = torch.load(killed / "checkpoint.pt", weights_only=False)
-    assert 0 < state["trainer"]["step"] < 60, "the run was not killed mid-way"
+    total = torch.load(full / "checkpoint.pt", weights_only=False)["trainer"]["step"]
+    assert 0 < state["trainer"]["step"] < total, "the run was not killed mid-way"
     assert not (killed / "metrics.json").exists()
 
     assert _cli(["--resume", str(killed)]).wait(timeout=600) == 0
-    assert torch.equal(torch.load(killed / "reward.pt"), torch.load(full / "reward.pt"))
-    a = torch.load(full / "checkpoint.pt", weights_only=False)["trainer"]["model"]
-    b = torch.load(killed / "checkpoint.pt", weights_only=False)["trainer"]["model"]
-    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert torch.equal(torch.load(killed / "policy.pt"), torch.load(full / "policy.pt"))
+    a, b = torch.load(full / "parameters.pt"), torch.load(killed / "parameters.pt")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    if (full / "reward.pt").exists():
+        assert torch.equal(torch.load(killed / "reward.pt"), torch.load(full / "reward.pt"))
     ma = json.loads((full / "metrics.json").read_text())
     mb = json.loads((killed / "metrics.json").read_text())
     assert ma == mb
@@ -126,9 +168,17 @@ def test_resume_errors(tmp_path, capsys):
     assert "exists and is not empty" in capsys.readouterr().err
 
 
-def test_tensorboard_events_hold_the_documented_tags(tmp_path):
+def _events(run: Path):
+    """The run's TensorBoard events (accumulator and tags) and its trainer history."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    acc = EventAccumulator(str(run / "tensorboard"), size_guidance={"images": 0})
+    acc.Reload()
+    history = torch.load(run / "checkpoint.pt", weights_only=False)["trainer"]["history"]
+    return acc, acc.Tags(), history
+
+
+def test_tensorboard_events_hold_the_documented_tags(tmp_path):
     config = ROOT / "configs" / "gridworld_maxent.yaml"
     args = [str(config), "--run-dir", str(tmp_path / "run")]
     for o in [
@@ -141,12 +191,7 @@ def test_tensorboard_events_hold_the_documented_tags(tmp_path):
     ]:
         args += ["--set", o]
     assert train_main(args) == 0
-    acc = EventAccumulator(str(tmp_path / "run" / "tensorboard"), size_guidance={"images": 0})
-    acc.Reload()
-    tags = acc.Tags()
-    history = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["trainer"][
-        "history"
-    ]
+    acc, tags, history = _events(tmp_path / "run")
     loss = [e.value for e in acc.Scalars("train/loss")]
     np.testing.assert_allclose(loss, [h["train/loss"] for h in history], rtol=1e-6)
     assert [e.step for e in acc.Scalars("train/loss")] == list(range(1, 7))
@@ -166,12 +211,41 @@ def test_tensorboard_events_hold_the_documented_tags(tmp_path):
     assert len(acc.Images("images/learned_reward")) == 2  # at step 3 and at the end
     assert "params/weight" in tags["histograms"]
     assert "config/text_summary" in tags["tensors"]
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
     hp = EventAccumulator(str(tmp_path / "run" / "tensorboard" / "hparams"))
     hp.Reload()
     assert hp.PluginTagToContent("hparams") and "eval/evd" in hp.Tags()["scalars"]
     # Every logged tag is documented in the logging glossary.
     glossary = (ROOT / "docs" / "logging.md").read_text()
     for tag in tags["scalars"] + tags["images"]:
+        assert f"`{tag}`" in glossary, tag
+
+
+@pytest.mark.parametrize(
+    "config, overrides",
+    [
+        ("drone_apprenticeship", TINY["apprenticeship"]),
+        ("drone_sarsa_from_expert", TINY["sarsa"]),
+        ("cliffwalking_sarsa", ["trainer.n_episodes=20", "trainer.name=q_learning"]),
+    ],
+)
+def test_policy_learners_log_documented_tags(tmp_path, config, overrides):
+    args = [str(ROOT / "configs" / f"{config}.yaml"), "--run-dir", str(tmp_path / "run")]
+    for o in [*COMMON, *overrides, "logging.histogram_every=1"]:
+        args += ["--set", o]
+    assert train_main(args) == 0
+    acc, tags, history = _events(tmp_path / "run")
+    first = sorted(history[0])[0]
+    np.testing.assert_allclose(
+        [e.value for e in acc.Scalars(first)], [h[first] for h in history], rtol=1e-6
+    )
+    assert "eval/skipped/text_summary" in tags["tensors"]
+    assert any(t.startswith("params/") for t in tags["histograms"])
+    name = "validation_curve" if "apprenticeship" in config else "learning_curve"
+    assert f"images/{name}" in tags["images"]
+    glossary = (ROOT / "docs" / "logging.md").read_text()
+    for tag in tags["scalars"] + tags["images"] + tags["histograms"]:
         assert f"`{tag}`" in glossary, tag
 
 

@@ -153,18 +153,57 @@ class ExpertConfig:
 
 @dataclass(frozen=True)
 class FeaturesConfig:
-    """The features the reward model reads (section ``features``).
+    """The features the trainer reads (section ``features``).
 
     Attributes:
         kind: ``default`` (the world's), ``one_hot``, ``state_action_one_hot``,
-            ``coordinates``, ``continuous`` or ``discrete`` (objectworld distances).
+            ``coordinates``, ``continuous`` or ``discrete`` (objectworld distances), or
+            ``kernel``: the apprenticeship learner's Gaussian kernel between the most likely
+            successor of (x, a) and waypoint states (``successor_kernel_features``).
         normalize: scale every feature column to [0, 1].
+        waypoint_every: kernel: waypoints on every k-th row and column (both layers of the
+            drone world), plus the world's landmarks (the drone's pick-up) and terminal states.
+        waypoints: kernel: the waypoint states themselves, instead of the grid.
+        encoding: kernel: encode a state by its grid ``coordinates`` or by its ``index``
+            (the drone study's code).
+        kernel_c: kernel: c of exp(−c‖y − w‖²) (null: 1/waypoint_every² on coordinates, the
+            study's 1e-4 on indices).
+        layer_gap: kernel: distance in cells between the layers of a world with a third
+            coordinate (null: rows + columns, so that layers do not interact).
     """
 
     kind: Literal[
-        "default", "one_hot", "state_action_one_hot", "coordinates", "continuous", "discrete"
+        "default",
+        "one_hot",
+        "state_action_one_hot",
+        "coordinates",
+        "continuous",
+        "discrete",
+        "kernel",
     ] = "default"
     normalize: bool = False
+    waypoint_every: int = 2
+    waypoints: tuple[int, ...] | None = None
+    encoding: Literal["coordinates", "index"] = "coordinates"
+    kernel_c: float | None = None
+    layer_gap: float | None = None
+
+    def __post_init__(self) -> None:
+        _require(
+            self.waypoint_every >= 1, f"waypoint_every must be >= 1, got {self.waypoint_every}"
+        )
+        _require(
+            self.waypoints is None or len(self.waypoints) > 0,
+            "waypoints must list at least one state (or be null)",
+        )
+        _require(
+            self.kernel_c is None or self.kernel_c > 0,
+            f"kernel_c must be positive, got {self.kernel_c}",
+        )
+        _require(
+            self.layer_gap is None or self.layer_gap > 0,
+            f"layer_gap must be positive, got {self.layer_gap}",
+        )
 
 
 @dataclass(frozen=True)
@@ -198,9 +237,10 @@ class TrainerSection:
     """The trainer (section ``trainer``).
 
     Attributes:
-        name: a registered trainer (``maxent``).
+        name: a registered trainer (``maxent``, ``apprenticeship``, ``sarsa``,
+            ``q_learning``).
         config: its hyper-parameters: the other keys of the section, checked against the
-            trainer's config dataclass (``MaxEntConfig`` for ``maxent``).
+            trainer's config dataclass (``MaxEntConfig`` for ``maxent``, ...).
     """
 
     name: str = "maxent"

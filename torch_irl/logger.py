@@ -1,20 +1,20 @@
 """Run logging: TensorBoard events and a progress bar.
 
 Tags live in documented namespaces (docs/logging.md): ``train/``, ``irl/``, ``planner/``,
-``time/`` from the trainer, ``eval/`` from the final evaluation, ``images/``, ``params/``
-and ``config``.
+``path/``, ``time/`` from the trainers, ``eval/`` from the final evaluation, ``images/``,
+``params/``, ``config`` and ``eval/skipped``.
 """
 
 from __future__ import annotations
 
 import sys
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from torch import nn
+import torch
 
 __all__ = ["RunLogger"]
 
@@ -72,10 +72,11 @@ class RunLogger:
         if self.writer is not None:
             self.writer.add_image(tag, image, step, dataformats="HWC")
 
-    def histograms(self, model: nn.Module, step: int) -> None:
-        """Log a histogram of every parameter, as ``params/<name>``."""
+    def histograms(self, parameters: Iterable[tuple[str, torch.Tensor]], step: int) -> None:
+        """Log a histogram of every named tensor (a trainer's ``named_parameters()``), as
+        ``params/<name>``."""
         if self.writer is not None:
-            for name, p in model.named_parameters():
+            for name, p in parameters:
                 values = p.detach().cpu()
                 try:
                     self.writer.add_histogram(f"params/{name}", values, step)

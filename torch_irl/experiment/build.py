@@ -1,0 +1,260 @@
+"""Build every part of a run from its config, before anything is written.
+
+Every problem a config can have (a bad value, a missing file, a world without the
+coordinates its features need) surfaces here as a :class:`ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torch_irl.config import WORLD_BUILDERS, ConfigError, ExperimentConfig
+from torch_irl.data import Demonstrations, rollout
+from torch_irl.envs import World, from_gymnasium
+from torch_irl.envs.file import load_world
+from torch_irl.features import (
+    coordinate_features,
+    grid_waypoints,
+    one_hot_features,
+    state_action_one_hot,
+    successor_kernel_features,
+)
+from torch_irl.mdp import TabularMDP
+from torch_irl.planning import soft_value_iteration, value_iteration
+from torch_irl.rewards import LinearReward, MLPReward
+from torch_irl.trainers.protocol import Trainer
+from torch_irl.trainers.registry import TRAINERS, TrainerInputs
+
+__all__ = ["Setup", "build", "seeded"]
+
+
+@dataclass
+class Setup:
+    """The parts of a run, built from its config."""
+
+    config: ExperimentConfig
+    world: World
+    learner_mdp: TabularMDP
+    features: torch.Tensor
+    expert_policy: torch.Tensor
+    train_demos: Demonstrations
+    validation_demos: Demonstrations | None
+    model: torch.nn.Module
+    trainer: Trainer
+
+
+def seeded(config: ExperimentConfig, offset: int) -> torch.Generator:
+    """The run's random source number ``offset`` (world 1, demos 2, split 3, model 4,
+    trainer 5, evaluation 6, pictures 7)."""
+    return torch.Generator().manual_seed(config.seed * 1000 + offset)
+
+
+def _build_world(config: ExperimentConfig, dtype: torch.dtype) -> World:
+    kind, params = config.world.kind, dict(config.world.params)
+    try:
+        if kind == "file":
+            return load_world(params["path"], dtype=dtype)
+        if kind == "gymnasium":
+            try:
+                import gymnasium
+            except ImportError:
+                raise ConfigError(
+                    "world.kind: gymnasium worlds need the 'gymnasium' extra "
+                    "(pip install -e '.[gymnasium]')"
+                ) from None
+            try:
+                env = gymnasium.make(params["id"], **params["kwargs"])
+            except Exception as err:
+                raise ConfigError(f"world.id: cannot make {params['id']!r}: {err}") from None
+            return from_gymnasium(
+                env, discount=params["discount"], horizon=params["horizon"], dtype=dtype
+            )
+        builder = WORLD_BUILDERS[kind]
+        if kind in ("objectworld", "drone", "random"):
+            params["generator"] = seeded(config, 1)
+        return builder(**params, dtype=dtype)
+    except FileNotFoundError as err:
+        raise ConfigError(f"world.path: {err}") from None
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"world: {err}") from None
+
+
+def _kernel_features(config: ExperimentConfig, world: World) -> torch.Tensor:
+    """The apprenticeship learner's successor-kernel features (``features.kind: kernel``)."""
+    f = config.features
+    mdp = world.mdp
+    if f.waypoints is None and world.coords is None:
+        raise ConfigError(
+            f"features.waypoints: {world.name} has no grid coordinates to place waypoints on; "
+            "list the waypoint states"
+        )
+    # On coordinates the kernel's width follows the waypoint spacing k: c = 1/k².
+    c = f.kernel_c
+    if c is None and f.encoding == "coordinates":
+        c = 1.0 / f.waypoint_every**2
+    try:
+        if f.waypoints is not None:
+            waypoints = torch.tensor(f.waypoints, dtype=torch.int64)
+        else:
+            assert world.coords is not None
+            landmarks = [*world.info.get("landmarks", ()), *mdp.terminal.nonzero().flatten()]
+            waypoints = grid_waypoints(
+                world.coords, every=f.waypoint_every, include=[int(s) for s in landmarks]
+            )
+        return successor_kernel_features(
+            mdp, waypoints, coords=world.coords, encoding=f.encoding, c=c, layer_gap=f.layer_gap
+        )
+    except ValueError as err:
+        raise ConfigError(f"features: {err}") from None
+
+
+def _features(config: ExperimentConfig, world: World) -> torch.Tensor:
+    kind = config.features.kind
+    mdp = world.mdp
+    if kind == "default":
+        f = world.features
+    elif kind == "one_hot":
+        f = one_hot_features(mdp.n_states, dtype=mdp.dtype)
+    elif kind == "state_action_one_hot":
+        f = state_action_one_hot(mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
+    elif kind == "coordinates":
+        if world.coords is None:
+            raise ConfigError(f"features.kind: {world.name} has no grid coordinates")
+        f = coordinate_features(world.coords, dtype=mdp.dtype)
+    elif kind == "kernel":
+        f = _kernel_features(config, world)
+    else:
+        key = f"{kind}_features"
+        if key not in world.info:
+            raise ConfigError(f"features.kind: {kind!r} features exist only in objectworld")
+        f = world.info[key]
+    f = f.to(mdp.dtype)
+    if config.features.normalize:
+        flat = f.reshape(-1, f.shape[-1])
+        low, span = flat.min(0).values, flat.max(0).values - flat.min(0).values
+        f = (f - low) / torch.where(span > 0, span, torch.ones_like(span))
+    return f
+
+
+def _learner_mdp(config: ExperimentConfig, mdp: TabularMDP) -> TabularMDP:
+    learner = config.learner
+    if learner.discount is None and learner.horizon is None:
+        return mdp
+    horizon: Any = "keep" if learner.horizon is None else (learner.horizon or None)
+    try:
+        return mdp.replace(discount=learner.discount, horizon=horizon)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"learner: {err}") from None
+
+
+def _expert_policy(config: ExperimentConfig, world: World) -> torch.Tensor:
+    expert = config.expert
+    if expert.policy == "optimal":
+        return value_iteration(world.mdp, world.true_reward).policy
+    res = soft_value_iteration(world.mdp, world.true_reward, temperature=expert.temperature)
+    if not res.converged:
+        raise ConfigError(
+            f"expert.temperature: soft value iteration of the world does not converge at "
+            f"temperature {expert.temperature} (for a shortest path the entropy bonus must "
+            "not pay for wandering); lower it or use policy: optimal"
+        )
+    return res.policy
+
+
+def _demos(
+    config: ExperimentConfig, world: World, policy: torch.Tensor
+) -> tuple[Demonstrations, Demonstrations | None]:
+    expert = config.expert
+    if expert.demos_file is not None:
+        path = Path(expert.demos_file)
+        try:
+            demos = Demonstrations.load(path, mdp=world.mdp)
+        except (FileNotFoundError, ValueError) as err:
+            raise ConfigError(f"expert.demos_file: {err}") from None
+    else:
+        length = expert.max_length or world.mdp.horizon or 100
+        demos = rollout(
+            world.mdp, policy, expert.n_demos, max_length=length, generator=seeded(config, 2)
+        )
+    if expert.validation_fraction == 0:
+        return demos, None
+    try:
+        return demos.split(expert.validation_fraction, generator=seeded(config, 3))
+    except ValueError as err:
+        raise ConfigError(f"expert.validation_fraction: {err}") from None
+
+
+def _model(config: ExperimentConfig, n_features: int, dtype: torch.dtype) -> torch.nn.Module:
+    r = config.reward
+    gen = seeded(config, 4)
+    try:
+        if r.model == "linear":
+            return LinearReward(
+                n_features, bias=r.bias, init_scale=r.init_scale, generator=gen, dtype=dtype
+            )
+        return MLPReward(
+            n_features, r.hidden_sizes, activation=r.activation, generator=gen, dtype=dtype
+        )
+    except ValueError as err:
+        raise ConfigError(f"reward: {err}") from None
+
+
+def build(config: ExperimentConfig, *, logger: Any = None, world: World | None = None) -> Setup:
+    """Build every part of a run (nothing is written).
+
+    Args:
+        config: the run's config.
+        logger: the trainer's ``logger(step, metrics)``.
+        world: build the run around this world instead of the config's ``world`` section
+            (e.g. a study over maps); everything else comes from the config.
+
+    Raises:
+        ConfigError: any problem with the config's values or files, with its key path.
+    """
+    try:
+        return _build(config, logger, world)
+    except ConfigError as err:
+        raise ConfigError(f"{config.source}: {err}") from None
+
+
+def _build(config: ExperimentConfig, logger: Any, world: World | None) -> Setup:
+    dtype = getattr(torch, config.dtype)
+    if config.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device: {config.device!r} requested but CUDA is not available")
+    try:
+        device = torch.device(config.device)
+    except RuntimeError as err:
+        raise ConfigError(f"device: {err}") from None
+    if world is None:
+        world = _build_world(config, dtype)
+    expert = _expert_policy(config, world)
+    train, validation = _demos(config, world, expert)
+    learner = _learner_mdp(config, world.mdp)
+    if learner.horizon is not None and train.max_length > learner.horizon:
+        raise ConfigError(
+            f"learner.horizon: demonstrations have up to {train.max_length} decisions, more "
+            f"than the learner's horizon {learner.horizon}"
+        )
+    features = _features(config, world)
+    model = _model(config, features.shape[-1], dtype).to(device)
+    entry = TRAINERS[config.trainer.name]
+    inputs = TrainerInputs(
+        mdp=learner.to(device=device),
+        features=features.to(device),
+        reward_model=model,
+        demos=train,
+        reward=world.true_reward,
+        logger=logger,
+        generator=seeded(config, 5),
+    )
+    try:
+        trainer = entry.build(inputs, config.trainer.config)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"trainer: {err}") from None
+    return Setup(config, world, learner, features, expert, train, validation, model, trainer)

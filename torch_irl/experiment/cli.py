@@ -1,0 +1,85 @@
+"""The command line: ``python train.py CONFIG`` and the ``torch-irl`` console script."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from torch_irl.config import ConfigError, load_config, parse_config, read_yaml
+from torch_irl.experiment.loop import default_run_dir, run
+from torch_irl.trainers import TrainingDiverged
+
+__all__ = ["main", "parser", "train_main"]
+
+
+def parser() -> argparse.ArgumentParser:
+    """The argument parser of ``torch-irl train`` / ``train.py``."""
+    p = argparse.ArgumentParser(
+        prog="torch-irl train",
+        description="Train an IRL model from a YAML config and write a run directory.",
+    )
+    p.add_argument("config", nargs="?", help="the YAML config (omit with --resume)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key, e.g. --set trainer.lr=0.1 (repeatable)",
+    )
+    p.add_argument("--run-dir", type=Path, help="where to write the run (default runs/...)")
+    p.add_argument(
+        "--resume",
+        type=Path,
+        metavar="DIR",
+        help="continue the run in DIR from its last checkpoint",
+    )
+    return p
+
+
+def train_main(argv: Sequence[str] | None = None) -> int:
+    """``train.py`` / ``torch-irl train``: returns the exit status (2 for a config error)."""
+    args = parser().parse_args(argv)
+    try:
+        if args.resume is not None:
+            if args.config is not None or args.overrides or args.run_dir is not None:
+                raise ConfigError(
+                    "--resume DIR takes its config from DIR/config.yaml; give no "
+                    "config, --set or --run-dir with it"
+                )
+            path = args.resume / "config.yaml"
+            config = parse_config(read_yaml(path), source=str(path))
+            run_dir = args.resume
+        else:
+            if args.config is None:
+                raise ConfigError("give a config file (or --resume DIR)")
+            config = load_config(args.config, args.overrides)
+            run_dir = args.run_dir or default_run_dir(config)
+        summary = run(config, run_dir, resume=args.resume is not None)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except TrainingDiverged as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(f"run directory: {run_dir}")
+    for key in sorted(k for k in summary if k.startswith("eval/")):
+        print(f"  {key:32s} {summary[key]:.6g}")
+    for key, why in summary["skipped"].items():
+        print(f"  {key:32s} skipped: {why}")
+    print(f"  steps {summary['steps']}, converged {summary['converged']}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``torch-irl``: the console script (subcommand ``train``)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: torch-irl train CONFIG [--set KEY=VALUE ...] [--run-dir DIR] [--resume DIR]")
+        return 0 if argv else 2
+    if argv[0] != "train":
+        print(f"error: unknown command {argv[0]!r}; the command is 'train'", file=sys.stderr)
+        return 2
+    return train_main(argv[1:])

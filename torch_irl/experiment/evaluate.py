@@ -1,0 +1,167 @@
+"""Evaluate any trainer's result on the world: the ``eval/`` metrics and the pictures.
+
+Every trainer yields a policy, evaluated by itself (success rate, expected return, agreement
+with the expert, held-out NLL); trainers that learn a reward also get the reward metrics
+(expected value difference, reward correlation). A metric that does not apply is skipped
+with its reason, which the run logs (docs/logging.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from torch_irl.data import rollout
+from torch_irl.envs.render import render_world
+from torch_irl.experiment.build import Setup, seeded
+from torch_irl.logger import RunLogger
+from torch_irl.metrics import (
+    expected_return,
+    expected_value_difference,
+    negative_log_likelihood,
+    policy_agreement,
+    reward_correlation,
+    success_rate,
+)
+from torch_irl.planning import state_visitation, value_iteration
+from torch_irl.trainers.protocol import TrainerResult
+
+__all__ = ["Evaluation", "acting_policy", "evaluate", "log_images"]
+
+#: Why the reward metrics are skipped for a trainer that learns only a policy.
+NO_REWARD = "the trainer learns a policy, not a reward"
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The ``eval/`` metrics of a result.
+
+    Attributes:
+        metrics: tag → value.
+        skipped: tag → why it was not computed.
+    """
+
+    metrics: dict[str, float]
+    skipped: dict[str, str] = field(default_factory=dict)
+
+
+def acting_policy(setup: Setup, result: TrainerResult) -> torch.Tensor:
+    """The learned policy on the world's own MDP: the trainer's policy, except for a reward
+    learned on another MDP (a learner discount or horizon), which is planned greedily on the
+    world."""
+    reward = result.reward
+    if reward is None or setup.learner_mdp is setup.world.mdp:
+        return result.policy.detach().cpu()
+    return value_iteration(setup.world.mdp, reward.detach().cpu()).policy
+
+
+def _episode_limit(setup: Setup, policy: torch.Tensor) -> int:
+    """The evaluation step limit, capped by a time-indexed policy's horizon."""
+    limit = setup.config.evaluation.max_length
+    return min(limit, policy.shape[0]) if policy.ndim == 3 else limit
+
+
+def evaluate(setup: Setup, result: TrainerResult) -> Evaluation:
+    """The ``eval/`` metrics of a trainer's result (docs/logging.md)."""
+    world, cfg = setup.world, setup.config.evaluation
+    mdp, true, expert = world.mdp, world.true_reward, setup.expert_policy
+    acting = acting_policy(setup, result)
+    out: dict[str, float] = {}
+    skipped: dict[str, str] = {}
+    reward = None if result.reward is None else result.reward.detach().cpu()
+    if reward is None:
+        for key in ("eval/evd", "eval/evd_soft", "eval/reward_correlation"):
+            skipped[key] = NO_REWARD
+    else:
+        out["eval/evd"] = expected_value_difference(mdp, true, reward)
+        out["eval/reward_correlation"] = reward_correlation(true, reward, mdp=mdp)
+        if mdp.horizon is None and mdp.discount == 1.0:
+            skipped["eval/evd_soft"] = (
+                "a shortest path (γ = 1, no horizon): soft values may diverge"
+            )
+        else:
+            out["eval/evd_soft"] = expected_value_difference(
+                mdp, true, reward, soft=True, temperature=cfg.temperature
+            )
+    out["eval/policy_agreement"] = policy_agreement(acting, expert, mdp=mdp)
+    out["eval/policy_agreement_weighted"] = policy_agreement(
+        acting, expert, mdp=mdp, weights=state_visitation(mdp, expert)
+    )
+    for key, policy in (("eval/expected_return", acting), ("eval/expert_return", expert)):
+        try:
+            out[key] = expected_return(mdp, true, policy)
+        except ValueError as err:  # an improper policy of a shortest path
+            skipped[key] = str(err)
+    if setup.validation_demos is not None:
+        log_policy = result.policy.detach().cpu().clamp_min(1e-12).log()
+        out["eval/nll_validation"] = negative_log_likelihood(log_policy, setup.validation_demos)
+    if bool(mdp.terminal.any()):
+        failure = world.info.get("failure")
+        for prefix, pol in (("eval/", acting), ("eval/expert_", expert)):
+            stats = success_rate(
+                mdp,
+                pol,
+                n_episodes=cfg.n_episodes,
+                max_length=_episode_limit(setup, pol),
+                generator=seeded(setup.config, 6),
+                failure=failure,
+            )
+            out[f"{prefix}success_rate"] = stats.success_rate
+            out[f"{prefix}episode_length"] = stats.mean_length
+            if stats.mean_failures is not None:
+                out[f"{prefix}failures"] = stats.mean_failures
+            if mdp.horizon is None and pol.ndim == 2:  # exact, and finite for any policy
+                capped = mdp.replace(horizon=cfg.max_length)
+                out[f"{prefix}return_within_limit"] = expected_return(capped, true, pol)
+    return Evaluation(out, skipped)
+
+
+def log_images(setup: Setup, logger: RunLogger, result: TrainerResult, step: int) -> None:
+    """The reward and policy pictures of a grid world (docs/logging.md#images)."""
+    world = setup.world
+    if world.coords is None or world.layout is None:
+        return
+    acting = acting_policy(setup, result)
+    layers = [0, 1] if world.coords.shape[1] == 3 else [0]
+
+    def per_state(r: torch.Tensor) -> torch.Tensor:
+        if r.ndim == 1:
+            return r
+        return r.masked_fill(~world.mdp.allowed, float("-inf")).max(-1).values
+
+    demos = rollout(
+        world.mdp,
+        acting,
+        10,
+        max_length=_episode_limit(setup, acting),
+        generator=seeded(setup.config, 7),
+    )
+    rewards = [("true_reward", world.true_reward)]
+    if result.reward is not None:
+        rewards.append(("learned_reward", result.reward.detach().cpu()))
+    for layer in layers:
+        suffix = f"_carrying{layer}" if len(layers) > 1 else ""
+        for tag, r in rewards:
+            logger.image(
+                f"images/{tag}{suffix}",
+                render_world(
+                    world,
+                    values=per_state(r),
+                    policy=acting,
+                    carrying=layer,
+                    title=tag.replace("_", " "),
+                ),
+                step,
+            )
+        logger.image(
+            f"images/trajectories{suffix}",
+            render_world(
+                world,
+                policy=acting,
+                trajectories=demos,
+                carrying=layer,
+                title="learned policy: 10 rollouts",
+            ),
+            step,
+        )
