@@ -16,7 +16,9 @@ or a hit, the expected cost of the 200-step episode against the optimal policy's
 share of states where its most likely action is the expert's (all, and weighted by the
 expert's visitation); with the wall time of learning and the samples or environment steps
 it used. Then the apprenticeship learner's success and agreement as the number of expert
-trajectories grows. Results go to docs/drone_study.json and the figures to docs/images/.
+trajectories grows. Results go to docs/drone_study.json and the figures to docs/images/:
+each policy on the first map, SARSA's learning curve and the apprenticeship learner's
+validation curve there, and the learner's scaling.
 
     python benchmarks/drone_study.py                  # the whole study (~40 min, 2 cores)
     python benchmarks/drone_study.py --maps 0 --scaling 10 100 --scaling-seeds 1   # a taste
@@ -39,9 +41,15 @@ from torch_irl.envs.render import render_world
 from torch_irl.experiment import build
 from torch_irl.experiment.evaluate import acting_policy
 from torch_irl.metrics import expected_return, policy_agreement, success_probability
+from torch_irl.plots import save_png
 
 ROOT = Path(__file__).resolve().parents[1]
 LIMIT = 200
+#: Methods whose trainer figures are kept (from the first map), and the file prefix.
+FIGURES = {
+    "SARSA (γ = 0.75, the study's)": "sarsa",
+    "apprenticeship, coordinates": "apprenticeship",
+}
 ALL_DEMOS = ["expert.n_demos=500", "expert.validation_fraction=0"]
 METHODS = {
     "SARSA (γ = 0.75, the study's)": ("drone_sarsa", []),
@@ -82,8 +90,11 @@ def measure(world: World, policy: torch.Tensor, expert: torch.Tensor) -> dict[st
     }
 
 
-def learn(config: str, overrides: list[str], world: World) -> tuple[torch.Tensor, dict]:
-    """Run one shipped config around ``world``; the acting policy and what it used."""
+def learn(
+    config: str, overrides: list[str], world: World
+) -> tuple[torch.Tensor, dict, dict[str, np.ndarray]]:
+    """Run one shipped config around ``world``: the acting policy, what it used, and the
+    trainer's figures."""
     setup = build(load_config(ROOT / "configs" / f"{config}.yaml", overrides), world=world)
     start = time.perf_counter()
     result = setup.trainer.fit()
@@ -94,7 +105,7 @@ def learn(config: str, overrides: list[str], world: World) -> tuple[torch.Tensor
         if env_steps is not None
         else {"samples": int(setup.train_demos.lengths.sum())}
     )
-    return acting_policy(setup, result), {"seconds": seconds, **used}
+    return acting_policy(setup, result), {"seconds": seconds, **used}, setup.trainer.figures()
 
 
 def picture(world: World, policy: torch.Tensor, title: str, path: Path) -> None:
@@ -155,8 +166,11 @@ def main() -> None:
         seconds = time.perf_counter() - start
         rows = [("policy iteration (expert)", expert, {"seconds": seconds})]
         for name, (config, overrides) in METHODS.items():
-            policy, used = learn(config, [*overrides, f"seed={seed}"], world)
+            policy, used, figures = learn(config, [*overrides, f"seed={seed}"], world)
             rows.append((name, policy, used))
+            if seed == args.maps[0] and name in FIGURES:  # the study's Figs. 4.2 and 4.5
+                for tag, image in figures.items():
+                    save_png(args.figures / f"{FIGURES[name]}_{tag}.png", image)
         for name, policy, used in rows:
             row = {"map": seed, "method": name, **measure(world, policy, expert), **used}
             table.append(row)
@@ -171,7 +185,7 @@ def main() -> None:
     for n in args.scaling:
         for rep in range(args.scaling_seeds):
             overrides = [f"expert.n_demos={n}", "expert.validation_fraction=0", f"seed={rep}"]
-            policy, used = learn("drone_apprenticeship", overrides, world)
+            policy, used, _ = learn("drone_apprenticeship", overrides, world)
             row = {"n_demos": n, "rep": rep, **measure(world, policy, expert), **used}
             scaling.append(row)
             print(json.dumps(row), flush=True)

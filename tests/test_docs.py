@@ -113,3 +113,15 @@ def test_yaml_blocks_in_the_docs_are_valid():
             data = yaml.safe_load(block)
             if data.get("world", {}).get("kind") != "file":
                 parse_config(data, source=page.name)
+
+
+def test_relative_links_and_images_in_the_docs_exist():
+    link = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
+    missing = []
+    for page in PAGES:
+        for target in link.findall(page.read_text(encoding="utf-8")):
+            if "://" in target or target.startswith("mailto:"):
+                continue
+            if not (page.parent / target).exists():
+                missing.append(f"{page.relative_to(ROOT)} → {target}")
+    assert not missing, missing

@@ -1,7 +1,10 @@
 """Slow learning checks (run by CI after the default suite): MaxEnt on objectworld and on the
-drone world, smaller than the benchmarks in benchmarks/."""
+drone world, the apprenticeship learner and SARSA from expert on the default drone map;
+smaller than the benchmarks in benchmarks/."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 import torch
@@ -19,6 +22,7 @@ from torch_irl.envs import drone_world, objectworld
 from torch_irl.metrics import expected_value_difference, success_rate
 
 pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_deep_maxent_beats_linear_on_objectworld():
@@ -84,3 +88,35 @@ def test_maxent_recovers_the_drone_experts_success_rate():
         ).success_rate
 
     assert rate(result.policy) >= rate(expert) - 0.03
+
+
+def test_the_apprenticeship_learner_delivers_on_the_default_drone_map():
+    """The drone study's claim: from 500 expert trajectories the learner delivers from at
+    least 95% of uniform starts (exactly computed), as the shipped config runs it."""
+    from torch_irl.config import load_config
+    from torch_irl.experiment import build
+    from torch_irl.metrics import success_probability
+
+    world = drone_world()  # the default map
+    config = load_config(
+        ROOT / "configs" / "drone_apprenticeship.yaml",
+        ["expert.n_demos=500", "expert.validation_fraction=0"],
+    )
+    setup = build(config, world=world)
+    result = setup.trainer.fit()
+    assert result.converged and result.reward is None
+    assert success_probability(world.mdp, result.policy, max_length=200) >= 0.95
+
+
+def test_sarsa_from_expert_delivers_where_plain_sarsa_does_not():
+    from torch_irl.config import load_config
+    from torch_irl.experiment import build
+    from torch_irl.metrics import success_probability
+
+    world = drone_world()
+    rates = {}
+    for name in ("drone_sarsa_from_expert", "drone_sarsa"):
+        setup = build(load_config(ROOT / "configs" / f"{name}.yaml"), world=world)
+        policy = setup.trainer.fit().policy
+        rates[name] = success_probability(world.mdp, policy, max_length=200)
+    assert rates["drone_sarsa_from_expert"] >= 0.95 > 0.5 > rates["drone_sarsa"]

@@ -53,7 +53,12 @@ def validation_curve(path: Sequence[dict[str, float]], chosen: int, label: str) 
     err.plot(x[order], y[order], ":", marker="s", markersize=3, color="tab:red")
     err.set_ylabel("validation 0-1 error", color="tab:red")
     ax.axvline(x[chosen], color="grey", linewidth=0.8)
-    ax.set_xscale("symlog", linthresh=max(float(x[x > 0].min()) if (x > 0).any() else 1.0, 1e-12))
+    positive = x[x > 0]
+    if (x == 0).any():  # B = 0 starts the path: linear up to the smallest positive value
+        ax.set_xscale("symlog", linthresh=float(positive.min()) if positive.size else 1.0)
+        ax.set_xlim(left=0.0)
+    else:
+        ax.set_xscale("log")
     ax.set_xlabel(label)
     ax.set_ylabel("mean negative log-likelihood")
     ax.set_title(f"regularisation path: chosen {label.split()[0]} = {x[chosen]:.3g}", fontsize=9)
