@@ -103,6 +103,18 @@ def _cli(args, **kw):
     return subprocess.Popen([sys.executable, str(ROOT / "train.py"), *args], **kw)
 
 
+def _kill_after_a_step(proc: subprocess.Popen, checkpoint: Path) -> None:
+    """SIGKILL ``proc`` once its checkpoint is past step 0 (a step-0 one is written first)."""
+    deadline = time.monotonic() + 300
+    while True:
+        assert proc.poll() is None and time.monotonic() < deadline, "no checkpoint appeared"
+        if checkpoint.exists():  # written atomically: never half a file
+            if torch.load(checkpoint, weights_only=True)["trainer"]["step"] > 0:
+                break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+
+
 RESUMED = {
     "gridworld_maxent": ["trainer.max_steps=60", "trainer.tol=0", "logging.checkpoint_every=5"],
     "drone_sarsa": [
@@ -135,14 +147,10 @@ def test_resume_after_a_kill_ends_with_the_uninterrupted_parameters(tmp_path, na
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    deadline = time.monotonic() + 300
-    while not (killed / "checkpoint.pt").exists():
-        assert proc.poll() is None and time.monotonic() < deadline, "no checkpoint appeared"
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
+    _kill_after_a_step(proc, killed / "checkpoint.pt")
     proc.wait()
-    state = torch.load(killed / "checkpoint.pt", weights_only=False)
-    total = torch.load(full / "checkpoint.pt", weights_only=False)["trainer"]["step"]
+    state = torch.load(killed / "checkpoint.pt", weights_only=True)
+    total = torch.load(full / "checkpoint.pt", weights_only=True)["trainer"]["step"]
     assert 0 < state["trainer"]["step"] < total, "the run was not killed mid-way"
     assert not (killed / "metrics.json").exists()
 
@@ -174,7 +182,7 @@ def _events(run: Path):
 
     acc = EventAccumulator(str(run / "tensorboard"), size_guidance={"images": 0})
     acc.Reload()
-    history = torch.load(run / "checkpoint.pt", weights_only=False)["trainer"]["history"]
+    history = torch.load(run / "checkpoint.pt", weights_only=True)["trainer"]["history"]
     return acc, acc.Tags(), history
 
 

@@ -151,7 +151,7 @@ def test_resume_gives_exactly_the_uninterrupted_parameters():
     buffer = io.BytesIO()
     torch.save(first.state_dict(), buffer)
     buffer.seek(0)
-    resumed = _fit(12, state=torch.load(buffer, weights_only=False))
+    resumed = _fit(12, state=torch.load(buffer, weights_only=True))
     assert resumed.step == full.step == 12 and len(resumed.history) == 12
     for pa, pb in zip(full.model.parameters(), resumed.model.parameters(), strict=True):
         assert torch.equal(pa, pb)

@@ -24,6 +24,7 @@ from torch_irl.features import (
     successor_kernel_features,
 )
 from torch_irl.mdp import TabularMDP
+from torch_irl.memory import TooLarge, check_memory
 from torch_irl.planning import soft_value_iteration, value_iteration
 from torch_irl.rewards import LinearReward, MLPReward
 from torch_irl.trainers.protocol import Trainer
@@ -115,6 +116,13 @@ def _kernel_features(config: ExperimentConfig, world: World) -> torch.Tensor:
 
 
 def _features(config: ExperimentConfig, world: World) -> torch.Tensor:
+    try:
+        return _feature_tensor(config, world)
+    except TooLarge as err:
+        raise ConfigError(f"features.kind: {err}") from None
+
+
+def _feature_tensor(config: ExperimentConfig, world: World) -> torch.Tensor:
     kind = config.features.kind
     mdp = world.mdp
     if kind == "default":
@@ -178,10 +186,19 @@ def _demos(
         except (FileNotFoundError, ValueError) as err:
             raise ConfigError(f"expert.demos_file: {err}") from None
     else:
-        length = expert.max_length or world.mdp.horizon or 100
-        demos = rollout(
-            world.mdp, policy, expert.n_demos, max_length=length, generator=seeded(config, 2)
-        )
+        horizon = world.mdp.horizon
+        if expert.max_length is not None and horizon is not None and expert.max_length > horizon:
+            raise ConfigError(
+                f"expert.max_length: {expert.max_length} decisions exceed the world's horizon "
+                f"{horizon}"
+            )
+        length = expert.max_length or horizon or 100
+        try:
+            demos = rollout(
+                world.mdp, policy, expert.n_demos, max_length=length, generator=seeded(config, 2)
+            )
+        except TooLarge as err:
+            raise ConfigError(f"expert.n_demos: {err}") from None
     if expert.validation_fraction == 0:
         return demos, None
     try:
@@ -205,7 +222,13 @@ def _model(config: ExperimentConfig, n_features: int, dtype: torch.dtype) -> tor
         raise ConfigError(f"reward: {err}") from None
 
 
-def build(config: ExperimentConfig, *, logger: Any = None, world: World | None = None) -> Setup:
+def build(
+    config: ExperimentConfig,
+    *,
+    logger: Any = None,
+    world: World | None = None,
+    demos: tuple[Demonstrations, Demonstrations | None] | None = None,
+) -> Setup:
     """Build every part of a run (nothing is written).
 
     Args:
@@ -213,20 +236,29 @@ def build(config: ExperimentConfig, *, logger: Any = None, world: World | None =
         logger: the trainer's ``logger(step, metrics)``.
         world: build the run around this world instead of the config's ``world`` section
             (e.g. a study over maps); everything else comes from the config.
+        demos: (training, validation) demonstrations to use instead of sampling or reading
+            ``expert.demos_file`` (a resumed run's saved copies); checked against the world.
 
     Raises:
         ConfigError: any problem with the config's values or files, with its key path.
     """
     try:
-        return _build(config, logger, world)
+        return _build(config, logger, world, demos)
     except ConfigError as err:
         raise ConfigError(f"{config.source}: {err}") from None
 
 
-def _build(config: ExperimentConfig, logger: Any, world: World | None) -> Setup:
+def _build(
+    config: ExperimentConfig,
+    logger: Any,
+    world: World | None,
+    demos: tuple[Demonstrations, Demonstrations | None] | None,
+) -> Setup:
     dtype = getattr(torch, config.dtype)
     if config.device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"device: {config.device!r} requested but CUDA is not available")
+    if config.device == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError("device: 'mps' requested but MPS is not available")
     try:
         device = torch.device(config.device)
     except RuntimeError as err:
@@ -234,13 +266,30 @@ def _build(config: ExperimentConfig, logger: Any, world: World | None) -> Setup:
     if world is None:
         world = _build_world(config, dtype)
     expert = _expert_policy(config, world)
-    train, validation = _demos(config, world, expert)
+    if demos is None:
+        train, validation = _demos(config, world, expert)
+    else:
+        train, validation = demos
+        for part in (train, validation):
+            try:
+                if part is not None:
+                    part.validate(world.mdp)
+            except ValueError as err:
+                raise ConfigError(f"saved demonstrations: {err}") from None
     learner = _learner_mdp(config, world.mdp)
     if learner.horizon is not None and train.max_length > learner.horizon:
         raise ConfigError(
             f"learner.horizon: demonstrations have up to {train.max_length} decisions, more "
             f"than the learner's horizon {learner.horizon}"
         )
+    evaluation = config.evaluation
+    try:  # the evaluation episodes, sampled after training: check now that they fit
+        check_memory(
+            2 * 8 * evaluation.n_episodes * (evaluation.max_length + 1),
+            f"{evaluation.n_episodes} evaluation episodes of {evaluation.max_length} steps",
+        )
+    except TooLarge as err:
+        raise ConfigError(f"evaluation.n_episodes: {err}") from None
     features = _features(config, world)
     model = _model(config, features.shape[-1], dtype).to(device)
     entry = TRAINERS[config.trainer.name]

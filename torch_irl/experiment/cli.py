@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from torch_irl.config import ConfigError, load_config, parse_config, read_yaml
-from torch_irl.experiment.loop import default_run_dir, run
+from torch_irl.experiment.loop import run
 from torch_irl.trainers import TrainingDiverged
 
 __all__ = ["main", "parser", "train_main"]
@@ -56,15 +56,18 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             if args.config is None:
                 raise ConfigError("give a config file (or --resume DIR)")
             config = load_config(args.config, args.overrides)
-            run_dir = args.run_dir or default_run_dir(config)
-        summary = run(config, run_dir, resume=args.resume is not None)
+            run_dir = args.run_dir
+        summary = run(config, run_dir, resume=args.resume is not None, announce=print)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except TrainingDiverged as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
-    print(f"run directory: {run_dir}")
+    except OSError as err:  # a full disk, a directory made read-only mid-run, ...
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"error: {where}{err.strerror or err}", file=sys.stderr)
+        return 1
     for key in sorted(k for k in summary if k.startswith("eval/")):
         print(f"  {key:32s} {summary[key]:.6g}")
     for key, why in summary["skipped"].items():

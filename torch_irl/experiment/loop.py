@@ -11,15 +11,24 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import torch
 import yaml
 
-from torch_irl.config import ConfigError, ExperimentConfig, config_to_dict
+from torch_irl.config import ExperimentConfig, config_to_dict
+from torch_irl.data import Demonstrations
 from torch_irl.experiment.build import Setup, build
 from torch_irl.experiment.evaluate import evaluate, log_images
+from torch_irl.experiment.rundir import (
+    RunDirectoryError,
+    RunLock,
+    config_differences,
+    create_unique,
+    is_empty,
+    load_checkpoint,
+)
 from torch_irl.files import atomic_torch_save, atomic_write_text
 from torch_irl.logger import RunLogger
 from torch_irl.plots import save_png
@@ -54,32 +63,122 @@ def _markdown_table(rows: dict[str, Any], header: tuple[str, str] = ("key", "val
     return f"| {header[0]} | {header[1]} |\n|---|---|\n" + body
 
 
-def run(config: ExperimentConfig, run_dir: Path, *, resume: bool = False) -> dict[str, Any]:
+def run(
+    config: ExperimentConfig,
+    run_dir: Path | None = None,
+    *,
+    resume: bool = False,
+    announce: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
     """Train and evaluate; write the run directory; return the final metrics.
 
+    A fresh run builds every part first (config errors write nothing), then creates
+    ``run_dir`` (default: a new unique ``runs/<name>__seed<k>__<time>``), locks it, and writes
+    the config, the demonstrations and a step-0 checkpoint before the first step. A resume
+    locks the directory, checks that ``config.yaml`` is the checkpoint's config, trains on the
+    saved demonstrations from the checkpoint (from step 0 if the run died before its first
+    one), and leaves a finished run untouched.
+
+    Args:
+        config: the run's config (for a resume, the one read from ``run_dir/config.yaml``).
+        run_dir: where to write (required with ``resume``).
+        resume: continue the run in ``run_dir``.
+        announce: called with one-line messages for the user (the run directory, resume
+            notes); None: silent.
+
     Raises:
-        ConfigError: a config problem (nothing is written), or a run directory that exists
-            without ``resume`` / lacks a checkpoint with it.
+        ConfigError: a config problem (nothing is written).
+        RunDirectoryError: the directory is in use, not empty (without ``resume``),
+            unreadable, or its config was edited since the checkpoint.
         TrainingDiverged: the loss became non-finite (the last checkpoint is kept).
     """
+    say = announce or (lambda message: None)
     resolved = config_to_dict(config)
-    checkpoint_path = run_dir / "checkpoint.pt"
-    state = None
     if resume:
-        if not checkpoint_path.is_file():
-            raise ConfigError(f"--resume {run_dir}: no checkpoint.pt there")
-        state = torch.load(checkpoint_path, weights_only=False)
-        if state.get("version") != CHECKPOINT_VERSION:
-            raise ConfigError(
-                f"{checkpoint_path}: unknown checkpoint version {state.get('version')}"
+        if run_dir is None:
+            raise ValueError("resume needs the run directory")
+        with RunLock(run_dir):
+            return _resume(config, run_dir, resolved, say)
+    setup = build(config)  # every config error surfaces here, before anything is written
+    if run_dir is None:
+        run_dir = create_unique(default_run_dir(config))
+    else:
+        if run_dir.exists() and not (run_dir.is_dir() and is_empty(run_dir)):
+            raise RunDirectoryError(
+                f"run directory {run_dir} exists and is not empty; use --resume {run_dir}"
             )
-    elif run_dir.exists() and any(run_dir.iterdir()):
-        raise ConfigError(
-            f"run directory {run_dir} exists and is not empty; use --resume {run_dir}"
-        )
-    setup = build(config)  # seeded: the same world, demonstrations and initial model
-    if state is not None:
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise RunDirectoryError(f"cannot create run directory {run_dir}: {err}") from None
+    with RunLock(run_dir):
+        if not is_empty(run_dir):  # another run got here first
+            raise RunDirectoryError(
+                f"run directory {run_dir} exists and is not empty; use --resume {run_dir}"
+            )
+        say(f"run directory: {run_dir}")
+        atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
+        setup.train_demos.save(run_dir / "demos_train.npz")
+        if setup.validation_demos is not None:
+            setup.validation_demos.save(run_dir / "demos_validation.npz")
+        _checkpoint(setup, run_dir, resolved)  # resumable from the very start
+        return _logged(setup, run_dir, resolved, first=True)
+
+
+def _resume(
+    config: ExperimentConfig, run_dir: Path, resolved: dict[str, Any], say: Callable[[str], None]
+) -> dict[str, Any]:
+    checkpoint = run_dir / "checkpoint.pt"
+    state = None
+    if checkpoint.is_file():
+        state = load_checkpoint(checkpoint, version=CHECKPOINT_VERSION)
+        differences = config_differences(state["config"], resolved)
+        if differences:
+            raise RunDirectoryError(
+                f"{run_dir / 'config.yaml'} differs from the checkpoint's config in "
+                f"{'; '.join(differences)}; restore it, or start a new run"
+            )
+        if state.get("done") and (run_dir / "metrics.json").is_file():
+            say(
+                f"run directory {run_dir} is finished ({state['trainer']['step']} steps): unchanged"
+            )
+            summary: dict[str, Any] = json.loads((run_dir / "metrics.json").read_text())
+            return summary
+    demos = _saved_demos(run_dir)
+    setup = build(config, demos=demos)  # seeded: the same world, expert and initial model
+    if demos is None:  # the run died before writing them: write them now
+        setup.train_demos.save(run_dir / "demos_train.npz")
+        if setup.validation_demos is not None:
+            setup.validation_demos.save(run_dir / "demos_validation.npz")
+    if state is None:
+        say(f"run directory {run_dir} has no checkpoint: starting at step 0 with its config.yaml")
+        _checkpoint(setup, run_dir, resolved)
+    else:
         setup.trainer.load_state_dict(state["trainer"])
+        say(f"run directory {run_dir}: resuming at step {setup.trainer.step}")
+    return _logged(setup, run_dir, resolved, first=state is None)
+
+
+def _saved_demos(run_dir: Path) -> tuple[Demonstrations, Demonstrations | None] | None:
+    """The demonstrations a run saved, or None if it died before saving them."""
+    train = run_dir / "demos_train.npz"
+    if not train.is_file():
+        return None
+    validation = run_dir / "demos_validation.npz"
+    try:
+        return (
+            Demonstrations.load(train),
+            Demonstrations.load(validation) if validation.is_file() else None,
+        )
+    except (FileNotFoundError, ValueError) as err:
+        raise RunDirectoryError(f"cannot resume from {run_dir}: {err}") from None
+
+
+def _logged(
+    setup: Setup, run_dir: Path, resolved: dict[str, Any], *, first: bool
+) -> dict[str, Any]:
+    """Train and evaluate with the run's TensorBoard logger open."""
+    config = setup.config
     logger = RunLogger(
         run_dir / "tensorboard" if config.logging.tensorboard else None,
         total_steps=setup.trainer.total_steps,
@@ -88,12 +187,7 @@ def run(config: ExperimentConfig, run_dir: Path, *, resume: bool = False) -> dic
     )
     setup.trainer.logger = logger
     try:
-        if state is None:
-            run_dir.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
-            setup.train_demos.save(run_dir / "demos_train.npz")
-            if setup.validation_demos is not None:
-                setup.validation_demos.save(run_dir / "demos_validation.npz")
+        if first:
             logger.text("config", _markdown_table(_flat(resolved)))
         return _train_and_evaluate(setup, logger, run_dir, resolved)
     finally:
@@ -103,7 +197,12 @@ def run(config: ExperimentConfig, run_dir: Path, *, resume: bool = False) -> dic
 def _checkpoint(setup: Setup, run_dir: Path, resolved: dict[str, Any]) -> None:
     atomic_torch_save(
         run_dir / "checkpoint.pt",
-        {"version": CHECKPOINT_VERSION, "config": resolved, "trainer": setup.trainer.state_dict()},
+        {
+            "version": CHECKPOINT_VERSION,
+            "config": resolved,
+            "done": setup.trainer.done,
+            "trainer": setup.trainer.state_dict(),
+        },
     )
 
 
