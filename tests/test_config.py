@@ -46,7 +46,7 @@ def test_defaults_fill_what_a_config_leaves_out(tmp_path):
         ),
         (BASE + "evaluaton: {}\n", r"evaluaton: unknown key; did you mean 'evaluation'"),
         (BASE.replace("lr: 0.1", "lr: fast"), r"trainer\.lr: expected a number, got 'fast'"),
-        (BASE.replace("lr: 0.1", "lr: -1"), r"trainer: lr must be a positive number"),
+        (BASE.replace("lr: 0.1", "lr: -1"), r"trainer\.lr: must be a positive number"),
         (BASE + "  optimizer: adamm\n", r"trainer: unknown optimizer 'adamm'"),
         (BASE.replace("name: maxent", "name: maxnet"), r"did you mean 'maxent'"),
         (BASE + "seed: one\n", r"seed: expected an integer"),
@@ -72,12 +72,12 @@ def test_defaults_fill_what_a_config_leaves_out(tmp_path):
             r"reward\.hidden_sizes\[1\]: expected an integer",
         ),
         (BASE + "logging: 3\n", r"logging: expected a mapping"),
-        (BASE + "logging:\n  checkpoint_every: 0\n", r"logging: checkpoint_every must be >= 1"),
-        (BASE + "evaluation:\n  n_episodes: 0\n", r"evaluation: n_episodes must be >= 1"),
-        (BASE + "expert:\n  validation_fraction: 1.5\n", r"expert: validation_fraction must"),
-        (BASE + "expert:\n  n_demos: 0\n", r"expert: n_demos must be >= 1"),
-        (BASE + "learner:\n  discount: 2\n", r"learner: discount must lie in \[0, 1\]"),
-        (BASE + "reward:\n  hidden_sizes: [0]\n", r"reward: hidden_sizes must be positive"),
+        (BASE + "logging:\n  checkpoint_every: 0\n", r"logging\.checkpoint_every: must be >= 1"),
+        (BASE + "evaluation:\n  n_episodes: 0\n", r"evaluation\.n_episodes: must be >= 1"),
+        (BASE + "expert:\n  validation_fraction: 1.5\n", r"expert\.validation_fraction: must"),
+        (BASE + "expert:\n  n_demos: 0\n", r"expert\.n_demos: must be >= 1"),
+        (BASE + "learner:\n  discount: 2\n", r"learner\.discount: must lie in \[0, 1\]"),
+        (BASE + "reward:\n  hidden_sizes: [0]\n", r"reward\.hidden_sizes: must be positive"),
     ],
 )
 def test_bad_configs_name_the_file_and_key(tmp_path, text, match):
@@ -125,7 +125,7 @@ def _cli(args, cwd):
     "text, args, match",
     [
         (BASE + "  lrr: 0.1\n", [], r"trainer\.lrr: unknown key"),
-        (BASE, ["--set", "trainer.max_steps=-3"], "max_steps must be >= 0"),
+        (BASE, ["--set", "trainer.max_steps=-3"], "trainer.max_steps: must be >= 0"),
         (
             BASE.replace("  layout", "  slip: 2.0\n  layout"),
             [],

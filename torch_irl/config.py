@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import inspect
+import re
 import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
@@ -25,6 +26,7 @@ import torch
 import yaml
 
 from torch_irl.envs import drone_world, gridworld, objectworld, random_mdp
+from torch_irl.fieldtypes import check_field_types
 from torch_irl.trainers.registry import TRAINERS
 
 __all__ = [
@@ -107,6 +109,7 @@ class LearnerConfig:
     horizon: int | None = None
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         _require(
             self.discount is None or 0.0 <= self.discount <= 1.0,
             f"discount must lie in [0, 1], got {self.discount}",
@@ -139,6 +142,7 @@ class ExpertConfig:
     validation_fraction: float = 0.2
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         _require(self.temperature > 0, f"temperature must be positive, got {self.temperature}")
         _require(self.n_demos >= 1, f"n_demos must be >= 1, got {self.n_demos}")
         _require(
@@ -189,6 +193,7 @@ class FeaturesConfig:
     layer_gap: float | None = None
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         _require(
             self.waypoint_every >= 1, f"waypoint_every must be >= 1, got {self.waypoint_every}"
         )
@@ -225,6 +230,7 @@ class RewardConfig:
     activation: Literal["relu", "tanh", "elu", "softplus"] = "relu"
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         _require(self.init_scale >= 0, f"init_scale must be >= 0, got {self.init_scale}")
         _require(
             all(h >= 1 for h in self.hidden_sizes),
@@ -262,6 +268,7 @@ class EvaluationConfig:
     temperature: float = 1.0
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         _require(self.n_episodes >= 1, f"n_episodes must be >= 1, got {self.n_episodes}")
         _require(self.max_length >= 1, f"max_length must be >= 1, got {self.max_length}")
         _require(self.temperature > 0, f"temperature must be positive, got {self.temperature}")
@@ -286,6 +293,7 @@ class LoggingConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         _require(
             self.checkpoint_every >= 1,
             f"checkpoint_every must be >= 1, got {self.checkpoint_every}",
@@ -322,6 +330,21 @@ class ExperimentConfig:
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     source: str = field(default="<dict>", compare=False)
+
+    def __post_init__(self) -> None:
+        check_field_types(self)
+        _require(0 <= self.seed < 2**32, f"seed: must be an integer in [0, 2^32), got {self.seed}")
+        _require(
+            re.fullmatch(r"cpu|cuda(:\d+)?|mps", self.device) is not None,
+            f"device: must be 'cpu', 'cuda', 'cuda:N' or 'mps', got {self.device!r}",
+        )
+        # The name becomes a directory under runs/: a name, not a path.
+        _require(
+            bool(self.name)
+            and self.name not in (".", "..")
+            and not any(c in self.name for c in "/\\\0"),
+            f"name: a run name must be a plain name (no '/', '\\' or '..'), got {self.name!r}",
+        )
 
 
 _SECTIONS = {
@@ -371,6 +394,11 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
         return value
     if annotation is float:
+        if isinstance(value, str):  # YAML 1.1 reads 1e-3 (no dot) as a string
+            try:
+                return float(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
         return float(value)
@@ -429,7 +457,17 @@ def _dataclass_from(cls: type, data: Mapping[str, Any], where: str) -> Any:
     try:
         return cls(**values)
     except (TypeError, ValueError) as err:
-        raise ConfigError(f"{where}: {err}") from err
+        raise ConfigError(f"{_key_path(where, str(err), list(fields))}") from err
+
+
+def _key_path(where: str, message: str, fields: list[str]) -> str:
+    """``where.key: rest`` when a dataclass's message starts with one of its field names
+    (``lr must be positive`` → ``trainer.lr: must be positive``), else ``where: message``."""
+    head, _, rest = message.partition(" ")
+    key = head.rstrip(":")
+    if key in fields and rest:
+        return f"{where}.{key}: {rest}"
+    return f"{where}: {message}"
 
 
 def _world_keys(kind: str) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -509,7 +547,10 @@ def parse_config(data: Mapping[str, Any] | None, *, source: str = "<dict>") -> E
             sections["expert"] = dataclasses.replace(
                 expert, demos_file=str(base / expert.demos_file)
             )
-    return ExperimentConfig(**top, world=world, trainer=trainer, source=source, **sections)
+    try:
+        return ExperimentConfig(**top, world=world, trainer=trainer, source=source, **sections)
+    except ValueError as err:
+        raise ConfigError(f"{source}: {err}") from None
 
 
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:

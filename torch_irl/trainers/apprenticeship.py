@@ -31,6 +31,8 @@ from torch_irl.convex import (
     soft_threshold,
 )
 from torch_irl.data import Demonstrations
+from torch_irl.features import check_finite_features
+from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
 from torch_irl.trainers.protocol import Logger
 
@@ -84,6 +86,7 @@ class ApprenticeshipConfig:
     max_iters: int = 500
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         if self.regularizer not in ("constraint", "penalty"):
             raise ValueError(
                 f"regularizer must be 'constraint' or 'penalty', got {self.regularizer!r}"
@@ -312,6 +315,7 @@ class RBFLogisticApprenticeship:
             )
         if features.dtype != mdp.dtype:
             raise TypeError(f"features have dtype {features.dtype} but the MDP has {mdp.dtype}")
+        check_finite_features(features)
         demos.validate(mdp)
         states, actions = demos.pairs()
         if states.numel() == 0:

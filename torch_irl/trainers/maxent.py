@@ -26,6 +26,8 @@ import torch
 from torch import nn
 
 from torch_irl.data import Demonstrations
+from torch_irl.features import check_finite_features
+from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import (
     SoftValueIteration,
@@ -51,6 +53,10 @@ class TrainingDiverged(FloatingPointError):
     step."""
 
 
+#: Optimisers that cannot take MaxEnt's dense gradients.
+_UNSUITABLE = {"sparseadam"}
+
+
 def _optimizers() -> dict[str, type[torch.optim.Optimizer]]:
     return {
         name.lower(): cls
@@ -58,6 +64,7 @@ def _optimizers() -> dict[str, type[torch.optim.Optimizer]]:
         if isinstance(cls, type)
         and issubclass(cls, torch.optim.Optimizer)
         and cls is not torch.optim.Optimizer
+        and name.lower() not in _UNSUITABLE
     }
 
 
@@ -115,6 +122,7 @@ class MaxEntConfig:
     gradient: Literal["implicit", "unrolled"] = "implicit"
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         if self.planner not in ("soft", "value_iteration", "policy_iteration"):
             raise ValueError(
                 "planner must be 'soft', 'value_iteration' or 'policy_iteration', got "
@@ -130,8 +138,10 @@ class MaxEntConfig:
                 raise ValueError(f"{name} must be a non-negative number, got {value!r}")
         if self.grad_clip is not None and not self.grad_clip > 0:
             raise ValueError(f"grad_clip must be positive or None, got {self.grad_clip!r}")
-        if self.max_steps < 0 or self.planner_max_iters < 1:
-            raise ValueError("max_steps must be >= 0 and planner_max_iters >= 1")
+        if self.max_steps < 0:
+            raise ValueError(f"max_steps must be >= 0, got {self.max_steps}")
+        if self.planner_max_iters < 1:
+            raise ValueError(f"planner_max_iters must be >= 1, got {self.planner_max_iters}")
         if self.gradient not in ("implicit", "unrolled"):
             raise ValueError(f"gradient must be 'implicit' or 'unrolled', got {self.gradient!r}")
 
@@ -233,6 +243,7 @@ class MaxEntIRL:
             )
         if features.dtype != mdp.dtype:
             raise TypeError(f"features have dtype {features.dtype} but the MDP has {mdp.dtype}")
+        check_finite_features(features)
         state_action = features.ndim == 3
         if isinstance(demos, Demonstrations):
             demos = ExpertVisitation.from_demonstrations(demos, mdp, state_action=state_action)
@@ -248,6 +259,11 @@ class MaxEntIRL:
         self.model = reward_model
         self.logger = logger
         self._scale = float(demos.visitation.sum())  # expected decisions per trajectory
+        if not self._scale > 0:
+            raise ValueError(
+                "the demonstrations have no decisions (every trajectory has length 0): there "
+                "is no visitation to match"
+            )
         cfg = self.config
         opt_cls: Any = optimizer_class(cfg.optimizer)
         self.optimizer: torch.optim.Optimizer = opt_cls(self.model.parameters(), lr=cfg.lr)

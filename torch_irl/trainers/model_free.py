@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from torch_irl.data import Demonstrations
+from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning.bellman import greedy_policy
 from torch_irl.trainers.protocol import Logger
@@ -71,6 +72,7 @@ class TDConfig:
     expert_q: float | None = None
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         if not (math.isfinite(self.epsilon) and 0.0 <= self.epsilon <= 1.0):
             raise ValueError(f"epsilon must lie in [0, 1], got {self.epsilon}")
         if not (math.isfinite(self.alpha) and 0.0 < self.alpha <= 1.0):

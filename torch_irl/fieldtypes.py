@@ -1,0 +1,54 @@
+"""Config dataclasses check the scalar types they declare, wherever they are built from.
+
+YAML configs are type-checked by :mod:`torch_irl.config`; a dataclass built in Python
+(``MaxEntConfig(max_steps=2.5)``) gets the same protection from :func:`check_field_types`,
+called first in its ``__post_init__``: an ``int`` field refuses 2.5 (which a loop would
+round), a ``float`` field refuses ``"1e-3"`` or ``True``, a ``bool`` field refuses 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from typing import Any
+
+__all__ = ["check_field_types"]
+
+
+def _accepts(value: Any, annotation: Any) -> bool | None:
+    """Whether ``value`` fits a scalar annotation; None for annotations not checked here."""
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        verdicts = [_accepts(value, a) for a in args]
+        if any(v is None for v in verdicts):
+            return None
+        return any(verdicts)
+    if annotation is type(None):
+        return value is None
+    if annotation is bool:
+        return isinstance(value, bool)
+    if annotation is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if annotation is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if annotation is str:
+        return isinstance(value, str)
+    if origin is tuple and args and args[-1] is Ellipsis:
+        return isinstance(value, tuple) and all(_accepts(v, args[0]) is not False for v in value)
+    return None
+
+
+def check_field_types(instance: Any) -> None:
+    """Check every bool, int, float, str (optional, or a tuple of them) field's value.
+
+    Raises:
+        TypeError: a value of another type, naming the field, the type and the value.
+    """
+    hints = typing.get_type_hints(type(instance))
+    for f in dataclasses.fields(instance):
+        value = getattr(instance, f.name)
+        if _accepts(value, hints[f.name]) is False:
+            expected = str(hints[f.name]).replace("typing.", "").replace("<class '", "")
+            expected = expected.replace("'>", "")
+            raise TypeError(f"{f.name} must be {expected}, got {value!r}")
