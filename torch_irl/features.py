@@ -13,10 +13,12 @@ from typing import Literal
 import torch
 
 from torch_irl.mdp import TabularMDP
+from torch_irl.memory import check_memory
 
 __all__ = [
     "DEFAULT_KERNEL_C",
     "KERNEL_FLOOR",
+    "check_finite_features",
     "coordinate_features",
     "grid_waypoints",
     "most_likely_successor",
@@ -31,20 +33,43 @@ __all__ = [
 #: Kernel values below this are 0 in :func:`successor_kernel_features`.
 KERNEL_FLOOR = 1e-12
 #: Default c of :func:`successor_kernel_features`, per encoding: on coordinates (cell units)
-#: c = 0.5 is a kernel of width 1 cell (c = 1/(2·width²)), for waypoints every 2 cells; on
-#: raw state indices it is the drone study's 1e-4.
-DEFAULT_KERNEL_C = {"coordinates": 0.5, "index": 1e-4}
+#: c = 0.25 is a kernel of width √2 cells (c = 1/(2·width²)), for waypoints every 2 cells
+#: (c = 1/k² for a spacing of k); on raw state indices it is the drone study's 1e-4.
+DEFAULT_KERNEL_C = {"coordinates": 0.25, "index": 1e-4}
+
+
+def check_finite_features(features: torch.Tensor) -> None:
+    """Refuse features with NaN or infinity, naming the first entry.
+
+    Raises:
+        ValueError: a non-finite feature.
+    """
+    bad = ~torch.isfinite(features)
+    if bool(bad.any()):
+        index = tuple(int(i) for i in bad.nonzero()[0])
+        raise ValueError(f"features{list(index)} is not finite: {float(features[index])}")
 
 
 def one_hot_features(n_states: int, *, dtype: torch.dtype = torch.float64) -> torch.Tensor:
-    """φ(s) = e_s, the (S, S) identity."""
+    """φ(s) = e_s, the (S, S) identity.
+
+    Raises:
+        TooLarge: S² entries do not fit in memory (use other features for large worlds).
+    """
+    check_memory(n_states**2 * dtype.itemsize, f"one-hot features of {n_states} states")
     return torch.eye(n_states, dtype=dtype)
 
 
 def state_action_one_hot(
     n_states: int, n_actions: int, *, dtype: torch.dtype = torch.float64
 ) -> torch.Tensor:
-    """φ(s, a) = e_{s·A + a}, an (S, A, S·A) tensor (a tabular state-action reward)."""
+    """φ(s, a) = e_{s·A + a}, an (S, A, S·A) tensor (a tabular state-action reward).
+
+    Raises:
+        TooLarge: (S·A)² entries do not fit in memory.
+    """
+    size = n_states * n_actions
+    check_memory(size**2 * dtype.itemsize, f"one-hot features of {size} state-action pairs")
     return torch.eye(n_states * n_actions, dtype=dtype).reshape(n_states, n_actions, -1)
 
 

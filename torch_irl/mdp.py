@@ -15,6 +15,8 @@ from typing import Literal
 
 import torch
 
+from torch_irl.memory import check_memory
+
 __all__ = ["PROB_ATOL", "TabularMDP"]
 
 #: Absolute tolerance on a transition row or start distribution summing to one.
@@ -35,6 +37,16 @@ def _require_shape(name: str, tensor: torch.Tensor, shape: tuple[int, ...]) -> N
 def _first_index(mask: torch.Tensor) -> tuple[int, ...]:
     """The index of the first True entry of ``mask`` (which must have one), as ints."""
     return tuple(int(i) for i in mask.nonzero()[0])
+
+
+def _check_distribution(name: str, p: torch.Tensor) -> None:
+    """A probability vector: finite, non-negative, summing to 1 within :data:`PROB_ATOL`."""
+    bad = ~torch.isfinite(p) | (p < 0)
+    if bool(bad.any()):
+        (s,) = _first_index(bad)
+        raise ValueError(f"{name}[{s}] = {float(p[s])} is not a probability")
+    if abs(float(p.sum()) - 1) > PROB_ATOL:
+        raise ValueError(f"{name} sums to {float(p.sum()):.8g}, not 1")
 
 
 def _canonical_successors(
@@ -185,11 +197,7 @@ class TabularMDP:
         if bool(no_action.any()):
             (s,) = _first_index(no_action)
             raise ValueError(f"state {s} is not terminal and has no allowed action")
-        if not bool(torch.isfinite(initial).all()) or bool((initial < 0).any()):
-            (s,) = _first_index(~torch.isfinite(initial) | (initial < 0))
-            raise ValueError(f"initial[{s}] = {float(initial[s])} is not a probability")
-        if abs(float(initial.sum()) - 1) > PROB_ATOL:
-            raise ValueError(f"initial sums to {float(initial.sum()):.8g}, not 1")
+        _check_distribution("initial", initial)
 
         if isinstance(discount, bool) or not isinstance(discount, int | float):
             raise TypeError(f"discount must be a float, got {type(discount).__name__}")
@@ -312,6 +320,10 @@ class TabularMDP:
             raise ValueError(
                 f"transitions must have shape (S, A, S), got {tuple(transitions.shape)}"
             )
+        if transitions.numel() == 0:
+            raise ValueError(
+                f"transitions must be non-empty (S, A ≥ 1), got {tuple(transitions.shape)}"
+            )
         nonzero = transitions != 0
         width = max(1, int(nonzero.sum(-1).max()))
         order = torch.argsort(nonzero.to(torch.int8), dim=-1, descending=True, stable=True)
@@ -328,7 +340,13 @@ class TabularMDP:
         )
 
     def to_dense(self) -> torch.Tensor:
-        """The dense (S, A, S) transition tensor P[s, a, s']."""
+        """The dense (S, A, S) transition tensor P[s, a, s'].
+
+        Raises:
+            TooLarge: S²·A entries do not fit in memory.
+        """
+        size = self.n_states**2 * self.n_actions
+        check_memory(size * self.dtype.itemsize, f"a dense transition table of {size} entries")
         dense = torch.zeros(
             self.n_states, self.n_actions, self.n_states, dtype=self.dtype, device=self.device
         )
@@ -385,6 +403,22 @@ class TabularMDP:
         )
 
     # ----------------------------------------------------------------------- checking
+    def check_distribution(self, p: torch.Tensor, *, name: str = "initial") -> torch.Tensor:
+        """Validate an (S,) start distribution as the constructor does ``initial``; return it
+        in the MDP's dtype and device.
+
+        Raises:
+            TypeError: not a float tensor.
+            ValueError: the wrong shape, a negative or non-finite entry, or a sum other than
+                1 (within :data:`PROB_ATOL`); the message names the entry.
+        """
+        p = _require_tensor(name, p)
+        _require_shape(name, p, (self.n_states,))
+        if not p.dtype.is_floating_point:
+            raise TypeError(f"{name} must be a float tensor, got {p.dtype}")
+        _check_distribution(name, p.detach())
+        return p.to(device=self.device, dtype=self.dtype)
+
     def check_reward(self, reward: torch.Tensor) -> torch.Tensor:
         """Validate a reward and return it as (S, A) (a broadcast view for an (S,) reward).
 

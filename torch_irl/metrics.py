@@ -32,9 +32,7 @@ def _start(mdp: TabularMDP, initial: torch.Tensor | None) -> torch.Tensor:
     if initial is None:  # uniform over the states that decide
         live = (~mdp.terminal).to(mdp.dtype)
         return live / live.sum()
-    if tuple(initial.shape) != (mdp.n_states,):
-        raise ValueError(f"initial must have shape ({mdp.n_states},), got {tuple(initial.shape)}")
-    return initial.to(device=mdp.device, dtype=mdp.dtype)
+    return mdp.check_distribution(initial)
 
 
 def _start_values(values: torch.Tensor) -> torch.Tensor:

@@ -143,6 +143,31 @@ class Demonstrations:
         return self.subset(order[n_val:].sort().values), self.subset(order[:n_val].sort().values)
 
     # ------------------------------------------------------------------- validation
+    def check_indices(self, n_states: int, n_actions: int | None = None) -> Demonstrations:
+        """Check that every state (and action) of the trajectories is an index of the MDP.
+
+        Raises:
+            ValueError: an index out of range, naming the trajectory and step.
+        """
+        m = self.mask
+        full = torch.cat([torch.ones_like(m[:, :1]), m], dim=1)  # states valid up to L
+        bad = full & ((self.states < 0) | (self.states >= n_states))
+        if bool(bad.any()):
+            i, t = (int(x) for x in bad.nonzero()[0])
+            raise ValueError(
+                f"trajectory {i}, step {t}: state {int(self.states[i, t])} is out of range "
+                f"[0, {n_states})"
+            )
+        if n_actions is not None:
+            bad = m & ((self.actions < 0) | (self.actions >= n_actions))
+            if bool(bad.any()):
+                i, t = (int(x) for x in bad.nonzero()[0])
+                raise ValueError(
+                    f"trajectory {i}, step {t}: action {int(self.actions[i, t])} is out of "
+                    f"range [0, {n_actions})"
+                )
+        return self
+
     def validate(self, mdp: TabularMDP) -> Demonstrations:
         """Check the demonstrations against an MDP; return them unchanged.
 
@@ -153,23 +178,9 @@ class Demonstrations:
         """
         if self.n_trajectories == 0:
             raise ValueError("the demonstrations are empty")
+        self.check_indices(mdp.n_states, mdp.n_actions)
         m = self.mask
         n_states, n_actions = mdp.n_states, mdp.n_actions
-        full = torch.cat([torch.ones_like(m[:, :1]), m], dim=1)  # states valid up to L
-        bad = full & ((self.states < 0) | (self.states >= n_states))
-        if bool(bad.any()):
-            i, t = (int(x) for x in bad.nonzero()[0])
-            raise ValueError(
-                f"trajectory {i}, step {t}: state {int(self.states[i, t])} is out of range "
-                f"[0, {n_states})"
-            )
-        bad = m & ((self.actions < 0) | (self.actions >= n_actions))
-        if bool(bad.any()):
-            i, t = (int(x) for x in bad.nonzero()[0])
-            raise ValueError(
-                f"trajectory {i}, step {t}: action {int(self.actions[i, t])} is out of range "
-                f"[0, {n_actions})"
-            )
         s, a = self.states[:, :-1].clamp(0, n_states - 1), self.actions.clamp(0, n_actions - 1)
         checks = (
             (mdp.terminal.cpu()[s], "is a decision in terminal state"),
@@ -201,7 +212,12 @@ class Demonstrations:
         return torch.where(self.mask, discount**t, 0.0) / max(self.n_trajectories, 1)
 
     def visitation(self, mdp: TabularMDP, *, state_action: bool = False) -> torch.Tensor:
-        """Empirical (discounted) visitation μ̃, (S,) or (S, A), in the MDP's convention."""
+        """Empirical (discounted) visitation μ̃, (S,) or (S, A), in the MDP's convention.
+
+        Raises:
+            ValueError: a state or action outside the MDP.
+        """
+        self.check_indices(mdp.n_states, mdp.n_actions)
         w = self._weights(mdp.discount, mdp.dtype)
         s = self.states[:, :-1].clamp(0, mdp.n_states - 1)
         if state_action:
@@ -231,7 +247,14 @@ class Demonstrations:
     def start_distribution(
         self, n_states: int, *, dtype: torch.dtype = torch.float64
     ) -> torch.Tensor:
-        """The empirical distribution of the first states, (S,)."""
+        """The empirical distribution of the first states, (S,).
+
+        Raises:
+            ValueError: a state outside [0, n_states), or no trajectories.
+        """
+        if self.n_trajectories == 0:
+            raise ValueError("the demonstrations are empty")
+        self.check_indices(n_states)
         counts = torch.bincount(self.states[:, 0], minlength=n_states).to(dtype)
         return counts / counts.sum()
 
@@ -263,10 +286,11 @@ class Demonstrations:
         missing = {"format_version", "states", "actions", "lengths"} - arrays.keys()
         if missing:
             raise ValueError(f"{path}: missing key(s) {', '.join(sorted(missing))}")
-        if int(arrays["format_version"]) != FORMAT_VERSION:
-            raise ValueError(
-                f"{path}: format_version {int(arrays['format_version'])}, expected {FORMAT_VERSION}"
-            )
+        version = np.asarray(arrays["format_version"])
+        if version.ndim != 0 or not np.issubdtype(version.dtype, np.integer):
+            raise ValueError(f"{path}: format_version must be an integer, got {version!r}")
+        if int(version) != FORMAT_VERSION:
+            raise ValueError(f"{path}: format_version {int(version)}, expected {FORMAT_VERSION}")
         try:
             tensors = {
                 k: torch.from_numpy(np.asarray(arrays[k])).to(torch.int64)

@@ -6,6 +6,7 @@ import torch
 
 from torch_irl.data.demonstrations import Demonstrations
 from torch_irl.mdp import TabularMDP
+from torch_irl.memory import check_memory
 
 __all__ = ["rollout"]
 
@@ -52,6 +53,7 @@ def rollout(
         )
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
+    check_memory(2 * n * (max_length + 1) * 8, f"{n} trajectories of {max_length} decisions")
     pi = policy.detach().cpu().to(torch.float64)
     pi = torch.where(mdp.decides.cpu(), pi, torch.zeros_like(pi))
     next_state, prob = mdp.next_state.cpu(), mdp.prob.cpu().to(torch.float64)
@@ -61,6 +63,8 @@ def rollout(
     else:
         if tuple(start.shape) != (n,):
             raise ValueError(f"start must have shape ({n},), got {tuple(start.shape)}")
+        if start.dtype.is_floating_point or start.dtype.is_complex or start.dtype == torch.bool:
+            raise TypeError(f"start must be integer state indices, got {start.dtype}")
         s = start.cpu().to(torch.int64)
         if bool(((s < 0) | (s >= mdp.n_states)).any()):
             raise ValueError(f"start states must lie in [0, {mdp.n_states})")

@@ -51,7 +51,7 @@ def load_world(path: str | os.PathLike[str], *, dtype: torch.dtype = torch.float
     path = Path(path)
     a = read_npz(path, "world")
     try:
-        version = int(a.get("format_version", WORLD_FORMAT_VERSION))
+        version = _integer(a, "format_version") if "format_version" in a else WORLD_FORMAT_VERSION
         if version != WORLD_FORMAT_VERSION:
             raise ValueError(f"format_version {version}, expected {WORLD_FORMAT_VERSION}")
         for key in ("initial", "discount"):
@@ -62,7 +62,7 @@ def load_world(path: str | os.PathLike[str], *, dtype: torch.dtype = torch.float
             raise ValueError(
                 "give either 'transitions' (dense) or 'next_state' and 'prob' (sparse)"
             )
-        horizon = int(a["horizon"]) if "horizon" in a else 0
+        horizon = _integer(a, "horizon") if "horizon" in a else 0
         masks: dict[str, torch.Tensor] = {
             k: torch.from_numpy(np.asarray(a[k])).to(torch.bool)
             for k in ("terminal", "allowed")
@@ -71,36 +71,58 @@ def load_world(path: str | os.PathLike[str], *, dtype: torch.dtype = torch.float
         for k in masks:
             if a[k].dtype != np.bool_:
                 raise ValueError(f"{k} must be a bool array, got {a[k].dtype}")
-        kwargs: dict[str, Any] = {"discount": float(a["discount"]), "horizon": horizon or None}
+        discount = _real(a, "discount", dtype)
+        if discount.ndim != 0:
+            raise ValueError(f"discount must be a number, got shape {tuple(discount.shape)}")
+        kwargs: dict[str, Any] = {"discount": float(discount), "horizon": horizon or None}
         kwargs.update(masks)
-        initial = torch.from_numpy(np.asarray(a["initial"], dtype=np.float64)).to(dtype)
+        initial = _real(a, "initial", dtype)
         if dense:
-            P = torch.from_numpy(np.asarray(a["transitions"], dtype=np.float64)).to(dtype)
-            mdp = TabularMDP.from_dense(P, initial, **kwargs)
+            mdp = TabularMDP.from_dense(_real(a, "transitions", dtype), initial, **kwargs)
         else:
             if "next_state" not in a or "prob" not in a:
                 raise ValueError("the sparse form needs both 'next_state' and 'prob'")
             if not np.issubdtype(a["next_state"].dtype, np.integer):
                 raise ValueError(f"next_state must be integers, got {a['next_state'].dtype}")
             ns = torch.from_numpy(np.asarray(a["next_state"])).to(torch.int64)
-            pr = torch.from_numpy(np.asarray(a["prob"], dtype=np.float64)).to(dtype)
-            mdp = TabularMDP(ns, pr, initial, **kwargs)
+            mdp = TabularMDP(ns, _real(a, "prob", dtype), initial, **kwargs)
         n = mdp.n_states
         features = (
-            torch.from_numpy(np.asarray(a["features"], dtype=np.float64)).to(dtype)
-            if "features" in a
-            else one_hot_features(n, dtype=dtype)
+            _real(a, "features", dtype) if "features" in a else one_hot_features(n, dtype=dtype)
         )
-        if features.ndim not in (2, 3) or features.shape[0] != n:
+        sa = (n, mdp.n_actions)
+        if not (
+            (features.ndim == 2 and features.shape[0] == n)
+            or (features.ndim == 3 and tuple(features.shape[:2]) == sa)
+        ):
             raise ValueError(
-                f"features must be (S, F) or (S, A, F) with S = {n}, got {tuple(features.shape)}"
+                f"features must be (S, F) or (S, A, F) with S = {n}, A = {mdp.n_actions}; got "
+                f"{tuple(features.shape)}"
             )
+        if not bool(torch.isfinite(features).all()):
+            raise ValueError("features must be finite (they hold NaN or infinity)")
         reward = (
-            torch.from_numpy(np.asarray(a["true_reward"], dtype=np.float64)).to(dtype)
-            if "true_reward" in a
-            else torch.zeros(n, dtype=dtype)
+            _real(a, "true_reward", dtype) if "true_reward" in a else torch.zeros(n, dtype=dtype)
         )
         mdp.check_reward(reward)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{path}: {err}") from err
     return World(name=path.stem, mdp=mdp, true_reward=reward, features=features)
+
+
+def _integer(arrays: dict[str, np.ndarray], key: str) -> int:
+    """A scalar integer array (a float such as 2.7 is refused rather than truncated)."""
+    value = np.asarray(arrays[key])
+    if value.ndim != 0 or not np.issubdtype(value.dtype, np.integer):
+        raise ValueError(f"{key} must be an integer scalar, got {value!r}")
+    return int(value)
+
+
+def _real(arrays: dict[str, np.ndarray], key: str, dtype: torch.dtype) -> torch.Tensor:
+    """A real-valued (int, bool or float) array as a tensor; complex values are refused."""
+    value = np.asarray(arrays[key])
+    if not (np.issubdtype(value.dtype, np.number) or value.dtype == np.bool_):
+        raise ValueError(f"{key} must be numbers, got {value.dtype}")
+    if np.iscomplexobj(value):
+        raise ValueError(f"{key} must be real numbers, got {value.dtype}")
+    return torch.from_numpy(value.astype(np.float64)).to(dtype)

@@ -10,6 +10,7 @@ from torch_irl.envs.grid import ACTION_NAMES, check_layout, step_cells
 from torch_irl.envs.world import World
 from torch_irl.features import one_hot_features
 from torch_irl.mdp import TabularMDP
+from torch_irl.memory import check_memory
 
 __all__ = ["GRID_CHARS", "gridworld"]
 
@@ -67,11 +68,13 @@ def gridworld(
         n_rows, n_cols = (size, size) if isinstance(size, int) else size
         if n_rows < 1 or n_cols < 1:
             raise ValueError(f"size must be positive, got {size}")
+        _check_size(n_rows * n_cols, dtype)
         rows_text = ["." * n_cols for _ in range(n_rows)]
         rows_text[-1] = rows_text[-1][:-1] + "G"
         layout = rows_text
     layout = list(layout)
     n_rows, n_cols = check_layout(layout, GRID_CHARS, what="gridworld")
+    _check_size(n_rows * n_cols, dtype)
     if not 0.0 <= slip <= 1.0:
         raise ValueError(f"slip must lie in [0, 1], got {slip}")
     chars = [[ch for ch in row] for row in layout]
@@ -123,3 +126,9 @@ def gridworld(
         action_names=ACTION_NAMES,
         info={"goal": goal, "start": start},
     )
+
+
+def _check_size(n_cells: int, dtype: torch.dtype) -> None:
+    """The transition table (25 entries a cell) and the one-hot features (S²) must fit."""
+    table = n_cells * 25 * (8 + dtype.itemsize)
+    check_memory(table + n_cells**2 * dtype.itemsize, f"a gridworld of {n_cells} cells")

@@ -15,6 +15,7 @@ from torch_irl.envs.grid import ACTION_NAMES, step_cells
 from torch_irl.envs.world import World
 from torch_irl.features import object_distance_features
 from torch_irl.mdp import TabularMDP
+from torch_irl.memory import check_memory
 
 __all__ = ["objectworld"]
 
@@ -69,6 +70,13 @@ def objectworld(
     if not 0.0 <= move_prob <= 1.0:
         raise ValueError(f"move_prob must lie in [0, 1], got {move_prob}")
     n = grid_size
+    # Transitions (25 entries a cell), the discrete features and the cell-object distances.
+    colours = n_outer + n_inner
+    objects_expected = n * n * object_density if objects is None else objects.numel() / 4
+    check_memory(
+        n * n * (25 * (8 + dtype.itemsize) + (colours * n + objects_expected) * dtype.itemsize),
+        f"an objectworld of {n}x{n} cells",
+    )
     if objects is None:
         gen = generator if generator is not None else torch.Generator().manual_seed(0)
         has = torch.rand(n, n, generator=gen) < object_density

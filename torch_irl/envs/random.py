@@ -9,6 +9,7 @@ import torch
 from torch_irl.envs.world import World
 from torch_irl.features import one_hot_features
 from torch_irl.mdp import TabularMDP
+from torch_irl.memory import check_memory
 
 __all__ = ["random_mdp"]
 
@@ -49,6 +50,11 @@ def random_mdp(
             raise ValueError(f"{name} must be >= 1, got {value}")
     if features not in ("one_hot", "gaussian"):
         raise ValueError(f"features must be 'one_hot' or 'gaussian', got {features!r}")
+    check_memory(
+        n_states * n_actions * branching * (8 + 8 + dtype.itemsize)
+        + n_states * (n_states if features == "one_hot" else n_features) * dtype.itemsize,
+        f"a random MDP of {n_states} states with {features} features",
+    )
     gen = generator if generator is not None else torch.Generator().manual_seed(0)
     next_state = torch.randint(n_states, (n_states, n_actions, branching), generator=gen)
     # Exponential(1) weights, drawn in float64 (a float32 uniform can be exactly 0).

@@ -139,11 +139,7 @@ def state_visitation(
     """
     policy = mdp.check_policy(policy)
     exact = use_exact(mdp, method)  # validates method
-    p0 = mdp.initial if initial is None else initial
-    if not isinstance(p0, torch.Tensor) or tuple(p0.shape) != (mdp.n_states,):
-        shape = tuple(p0.shape) if isinstance(p0, torch.Tensor) else type(p0).__name__
-        raise ValueError(f"initial must have shape ({mdp.n_states},), got {shape}")
-    p0 = p0.to(device=mdp.device, dtype=mdp.dtype)
+    p0 = mdp.initial if initial is None else mdp.check_distribution(initial)
     policy = torch.where(mdp.decides, policy, torch.zeros_like(policy))
 
     if mdp.horizon is not None:
