@@ -108,9 +108,9 @@ def _kill_after_a_step(proc: subprocess.Popen, checkpoint: Path) -> None:
     deadline = time.monotonic() + 300
     while True:
         assert proc.poll() is None and time.monotonic() < deadline, "no checkpoint appeared"
-        if checkpoint.exists():  # written atomically: never half a file
-            if torch.load(checkpoint, weights_only=True)["trainer"]["step"] > 0:
-                break
+        # written atomically: never half a file
+        if checkpoint.exists() and torch.load(checkpoint, weights_only=True)["trainer"]["step"]:
+            break
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
 
