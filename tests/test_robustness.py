@@ -350,3 +350,103 @@ def test_metrics_json_is_plain_json(tmp_path):
     assert train_main(_args(GRID, run_dir)) == 0
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert all(isinstance(v, int | float | str | bool | dict) for v in metrics.values()), metrics
+
+
+# ------------------------------------------------------ B1. finite divergence, B2. accuracy
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["trainer.lr=1.0e+6"], "the reward's range"),
+        (["trainer.optimizer=sgd", "trainer.lr=1.0e+300"], "the reward's range"),
+        (
+            ["trainer.optimizer=sgd", "trainer.lr=100.0", "trainer.reward_limit=null"],
+            "has stayed above 2× its best",
+        ),
+    ],
+)
+def test_divergence_that_stays_finite_ends_the_run(tmp_path, capsys, overrides, message):
+    run_dir = tmp_path / "run"
+    args = [str(GRID), "--run-dir", str(run_dir), "--set", "trainer.max_steps=400"]
+    for o in [*overrides, "trainer.tol=0", "logging.checkpoint_every=50"]:
+        args += ["--set", o]
+    assert train_main(args) == 1
+    err = capsys.readouterr().err
+    assert message in err and "the parameters are those of step" in err
+    step = int(err.split("the parameters are those of step ")[1].split(",")[0])
+    # The saved parameters are the best step's: its gap is the smallest seen.
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)["trainer"]
+    saved = torch.load(run_dir / "parameters.pt")
+    config = load_config(GRID, [*overrides, "trainer.tol=0"])
+    from torch_irl.experiment import build
+
+    setup = build(config)
+    setup.trainer.model.load_state_dict({k: v for k, v in saved.items()})
+    visitation, _, _ = setup.trainer._visitation(setup.trainer.reward())
+    gap = float((setup.trainer.expert.visitation - visitation).abs().sum())
+    gaps = [h["irl/visitation_gap_l1"] for h in state["history"]]
+    assert gap == pytest.approx(min(gaps[: step + 1] or [gap]), rel=1e-6)
+
+
+def test_the_divergence_rules_leave_the_shipped_configs_alone():
+    # Normal runs: the gap falls steadily, the reward stays O(1).
+    from torch_irl.experiment import build
+
+    setup = build(load_config(GRID, ["trainer.max_steps=120", "trainer.tol=0"]))
+    result = setup.trainer.fit()
+    assert result.n_steps == 120
+
+
+def _exact_values(mdp, reward):
+    from torch_irl import policy_evaluation, value_iteration
+
+    policy = value_iteration(mdp, reward, max_iters=200_000).policy
+    return policy_evaluation(mdp, reward, policy, method="exact").values
+
+
+def test_value_iteration_meets_tol_relative_to_the_values_at_high_discount():
+    from torch_irl import value_iteration
+    from torch_irl.envs import random_mdp
+
+    world = random_mdp(50, 4, 3, discount=0.999, generator=torch.Generator().manual_seed(0))
+    exact = _exact_values(world.mdp, world.true_reward)
+    res = value_iteration(world.mdp, world.true_reward, tol=1e-10, max_iters=100_000)
+    assert res.converged
+    error = float((res.values - exact).abs().max())
+    assert error <= 1e-10 * float(exact.abs().max())
+    # float32 cannot: it says so, stops at its resolution, and is far closer than before
+    # (the old rule stopped 8 away from values of 826).
+    with pytest.warns(RuntimeWarning, match="stopped at float32's resolution"):
+        low = value_iteration(
+            world.mdp.to(dtype=torch.float32),
+            world.true_reward.float(),
+            max_iters=100_000,
+        )
+    assert not low.converged and low.n_iters < 100_000
+    relative = float((low.values.double() - exact).abs().max() / exact.abs().max())
+    assert relative < 2e-3
+
+
+def test_float32_visitation_totals_are_accurate_or_warned():
+    from torch_irl.envs import random_mdp
+
+    world = random_mdp(3000, 4, 3, discount=0.99, generator=torch.Generator().manual_seed(1))
+    uniform = torch.full((3000, 4), 0.25)
+    with pytest.warns(RuntimeWarning, match="float32"):
+        d = state_visitation(world.mdp.to(dtype=torch.float32), uniform, method="iterative")
+    assert float(d.double().sum()) == pytest.approx(100.0, rel=2e-4)  # was 98.98
+    d64 = state_visitation(world.mdp, uniform.double(), method="iterative")
+    assert float(d64.sum()) == pytest.approx(100.0, rel=1e-9)
+
+
+def test_shortest_path_iterations_estimate_their_rate():
+    from torch_irl import policy_evaluation, value_iteration
+    from torch_irl.envs import drone_world
+
+    world = drone_world(layout=["P....S", ".T..T.", "...T.D", "B....."])
+    exact = _exact_values(world.mdp, world.true_reward)
+    res = value_iteration(world.mdp, world.true_reward)
+    assert res.converged
+    scale = float(exact.abs().max())
+    assert float((res.values - exact).abs().max()) <= 1e-9 * scale
+    ev = policy_evaluation(world.mdp, world.true_reward, res.policy, method="iterative")
+    assert ev.converged and float((ev.values - exact).abs().max()) <= 1e-9 * scale

@@ -37,10 +37,10 @@ def test_discounted_visitation_equals_linear_solve(case, method):
     m = random_dense_mdp(rng, **case)
     pi = _random_policy(rng, m.allowed)
     mdp = to_tabular(m)
-    d = state_visitation(mdp, torch.tensor(pi), method=method, tol=1e-13)
+    d = state_visitation(mdp, torch.tensor(pi), method=method, tol=1e-11)
     expected = discounted_occupancy(m, pi)
     np.testing.assert_allclose(as_numpy(d), expected, rtol=1e-9, atol=1e-10)
-    sa = state_visitation(mdp, torch.tensor(pi), state_action=True, method=method, tol=1e-13)
+    sa = state_visitation(mdp, torch.tensor(pi), state_action=True, method=method, tol=1e-11)
     np.testing.assert_allclose(as_numpy(sa), expected[:, None] * pi, rtol=1e-9, atol=1e-10)
     if not case.get("n_terminal"):
         assert float(d.sum()) == pytest.approx(1 / (1 - case["gamma"]), rel=1e-9)

@@ -32,6 +32,8 @@ from torch_irl.experiment.rundir import (
 from torch_irl.files import atomic_torch_save, atomic_write_text
 from torch_irl.logger import RunLogger
 from torch_irl.plots import save_png
+from torch_irl.trainers import TrainingDiverged
+from torch_irl.trainers.protocol import Trainer
 
 __all__ = ["CHECKPOINT_VERSION", "default_run_dir", "run"]
 
@@ -194,6 +196,13 @@ def _logged(
         logger.close()
 
 
+def _save_parameters(trainer: Trainer, run_dir: Path) -> None:
+    atomic_torch_save(
+        run_dir / "parameters.pt",
+        {name: t.detach().cpu() for name, t in trainer.named_parameters()},
+    )
+
+
 def _checkpoint(setup: Setup, run_dir: Path, resolved: dict[str, Any]) -> None:
     atomic_torch_save(
         run_dir / "checkpoint.pt",
@@ -214,7 +223,11 @@ def _train_and_evaluate(
     every = max(1, log.checkpoint_every)
     while not trainer.done:
         before = trainer.step
-        trainer.fit(steps=every)
+        try:
+            trainer.fit(steps=every)
+        except TrainingDiverged:  # keep the parameters the trainer fell back to
+            _save_parameters(trainer, run_dir)
+            raise
         _checkpoint(setup, run_dir, resolved)
         step = trainer.step
         if trainer.done:  # the final histograms and images follow below
@@ -240,10 +253,7 @@ def _train_and_evaluate(
     if result.reward is not None:
         atomic_torch_save(run_dir / "reward.pt", result.reward.detach().cpu())
     atomic_torch_save(run_dir / "policy.pt", result.policy.detach().cpu())
-    atomic_torch_save(
-        run_dir / "parameters.pt",
-        {name: t.detach().cpu() for name, t in trainer.named_parameters()},
-    )
+    _save_parameters(trainer, run_dir)
     summary = {
         "steps": trainer.step,
         "converged": bool(result.converged),

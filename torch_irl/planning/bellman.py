@@ -7,6 +7,8 @@ actions, so that its (unused) policy row is uniform over them.
 
 from __future__ import annotations
 
+import itertools
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -16,6 +18,7 @@ from torch_irl.mdp import TabularMDP
 __all__ = [
     "EXACT_MAX_STATES",
     "PlanningResult",
+    "Stopping",
     "default_tol",
     "greedy_policy",
     "hard_values",
@@ -24,7 +27,6 @@ __all__ = [
     "policy_values",
     "q_backup",
     "soft_values",
-    "stopped",
     "use_exact",
 ]
 
@@ -69,10 +71,88 @@ def default_tol(dtype: torch.dtype) -> float:
     return 1e-10 if dtype == torch.float64 else 1e-5
 
 
-def stopped(new: torch.Tensor, old: torch.Tensor, tol: float) -> bool:
-    """The stopping rule max|new − old| ≤ tol · max(1, max|new|)."""
-    delta = float((new - old).abs().max())
-    return delta <= tol * max(1.0, float(new.abs().max()))
+class Stopping:
+    """The stopping rule of every fixed-point iteration x_{k+1} = T(x_k), T a ρ-contraction.
+
+    It stops when the a-posteriori bound on the distance to the fixed point,
+
+        ‖x_{k+1} − x*‖ ≤ ρ/(1 − ρ) · ‖x_{k+1} − x_k‖ ≤ tol · max(1, ‖x_{k+1}‖),
+
+    holds. For a discount γ < 1, ρ = γ: a guarantee, in the max norm for values (Bellman
+    operators) and in the L1 norm for visitation (their transposes). For γ = 1 (a shortest
+    path, a contraction only in a weighted norm) ρ is estimated as the largest of the last
+    three ratios ‖Δ_{k+1}‖/‖Δ_k‖ of successive steps (geometric convergence; an estimate,
+    not a guarantee).
+
+    A dtype resolves steps down to about ε·‖x‖ (float32: ε = 1.2e-7), so the rule cannot be
+    met when tol·(1 − ρ)/ρ is below that (float32 at γ = 0.99 with tol = 1e-5 needs 1e-7).
+    Once the steps have stayed at the values' resolution (≤ 8 ε·‖x‖, rounding noise) for 50
+    sweeps, it stops with ``converged`` False and warns, with the accuracy reached, instead
+    of running to ``max_iters``.
+
+    Args:
+        mdp: the MDP (its discount and dtype).
+        tol: the relative accuracy asked for.
+        norm: ``"max"`` for values, ``"l1"`` for visitation.
+        what: the iteration's name, for the warning.
+    """
+
+    def __init__(
+        self, mdp: TabularMDP, tol: float, *, norm: str = "max", what: str = "the iteration"
+    ) -> None:
+        self.tol, self.norm, self.what = tol, norm, what
+        self.discount = mdp.discount
+        self.eps = torch.finfo(mdp.dtype).eps
+        self.dtype = str(mdp.dtype).replace("torch.", "")
+        self.converged = False
+        self._deltas: list[float] = []
+        self._stalled = 0
+
+    def _size(self, x: torch.Tensor) -> float:
+        return float(x.abs().max()) if self.norm == "max" else float(x.abs().sum())
+
+    def done(self, new: torch.Tensor, old: torch.Tensor) -> bool:
+        """Whether to stop after the step ``old`` → ``new`` (``converged`` says why)."""
+        delta = self._size(new - old)
+        scale = max(1.0, self._size(new))
+        self._deltas = [*self._deltas[-3:], delta]
+        if delta == 0:
+            return self._set(True)
+        rho = self._rate()
+        if rho is not None and rho / (1 - rho) * delta <= self.tol * scale:
+            return self._set(True)
+        # At the values' resolution the steps are rounding noise: they cannot shrink further.
+        self._stalled = self._stalled + 1 if delta <= 8 * self.eps * scale else 0
+        if self._stalled < 50:
+            return False
+        reached = (
+            "" if rho is None else f" (a relative error near {rho / (1 - rho) * delta / scale:.1e})"
+        )
+        warnings.warn(
+            f"{self.what}: stopped at {self.dtype}'s resolution before meeting tol = "
+            f"{self.tol:g}{reached}: at a contraction of {rho if rho is not None else 1:.6g} "
+            f"the rule needs steps below tol·(1 − ρ)/ρ of the values, finer than "
+            f"{self.dtype} resolves ({self.eps:.1e}); use "
+            f"{'float64 or ' if self.dtype == 'float32' else ''}a larger tol",
+            RuntimeWarning,
+            stacklevel=4,
+        )
+        return self._set(False)
+
+    def _rate(self) -> float | None:
+        """ρ: the discount, or for γ = 1 the estimate from the last steps (None if unknown
+        or not contracting)."""
+        if self.discount < 1:
+            return self.discount
+        history = self._deltas
+        if len(history) < 4 or min(history) == 0:
+            return None
+        rho = max(b / a for a, b in itertools.pairwise(history))
+        return rho if rho < 1 else None
+
+    def _set(self, converged: bool) -> bool:
+        self.converged = converged
+        return True
 
 
 def q_backup(mdp: TabularMDP, reward: torch.Tensor, next_values: torch.Tensor) -> torch.Tensor:

@@ -15,6 +15,7 @@ import torch
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning.bellman import (
     PlanningResult,
+    Stopping,
     default_tol,
     greedy_policy,
     hard_values,
@@ -22,7 +23,6 @@ from torch_irl.planning.bellman import (
     policy_matrix,
     policy_values,
     q_backup,
-    stopped,
     use_exact,
 )
 
@@ -90,14 +90,15 @@ def value_iteration(
         return _result(mdp, v_all, q_all, greedy_policy(q_all, tie_tol=tol), mdp.horizon, True)
 
     v = initial_values(mdp, values)
-    converged = False
+    rule = Stopping(mdp, tol, what="value iteration")
     n = 0
     for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
         v_new = hard_values(mdp, q_backup(mdp, r, v))
-        converged = stopped(v_new, v, tol)
+        stop = rule.done(v_new, v)
         v = v_new
-        if converged:
+        if stop:
             break
+    converged = rule.converged
     q = q_backup(mdp, r, v)
     return _result(mdp, hard_values(mdp, q), q, greedy_policy(q, tie_tol=tol), n, converged)
 
@@ -155,14 +156,15 @@ def policy_evaluation(
         n, converged = 1, True
     else:
         v = initial_values(mdp, values)
-        converged = False
+        rule = Stopping(mdp, tol, what="policy evaluation")
         n = 0
         for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
             v_new = policy_values(mdp, policy, q_backup(mdp, r, v))
-            converged = stopped(v_new, v, tol)
+            stop = rule.done(v_new, v)
             v = v_new
-            if converged:
+            if stop:
                 break
+        converged = rule.converged
     q = q_backup(mdp, r, v)
     return _result(mdp, policy_values(mdp, policy, q), q, policy, n, converged)
 

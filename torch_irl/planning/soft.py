@@ -31,11 +31,11 @@ from torch.autograd.function import once_differentiable
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning.bellman import (
     PlanningResult,
+    Stopping,
     default_tol,
     initial_values,
     q_backup,
     soft_values,
-    stopped,
 )
 from torch_irl.planning.visitation import discounted_occupancy, finite_occupancy
 
@@ -54,14 +54,15 @@ def _iterate(
 ) -> tuple[torch.Tensor, torch.Tensor, int, bool]:
     """Sweep soft backups from ``values`` to the fixed point; (V, Q, sweeps, converged)."""
     v = values
-    converged = False
+    rule = Stopping(mdp, tol, what="soft value iteration")
     n = 0
     for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
         v_new = soft_values(mdp, q_backup(mdp, reward, v), temperature)
-        converged = stopped(v_new.detach(), v.detach(), tol)
+        stop = rule.done(v_new.detach(), v.detach())
         v = v_new
-        if converged:
+        if stop:
             break
+    converged = rule.converged
     q = q_backup(mdp, reward, v)
     v = soft_values(mdp, q, temperature)
     return v, q, n, converged
@@ -122,7 +123,7 @@ class _SoftFixedPoint(torch.autograd.Function):
         u, n, converged = discounted_occupancy(
             mdp, pi, grad_v, grad_q, tol=ctx.tol, max_iters=ctx.max_iters
         )
-        if not converged:
+        if not converged and n == ctx.max_iters:  # (stalled at rounding: warned already)
             warnings.warn(
                 f"soft value iteration: the adjoint solve did not converge in {n} sweeps",
                 RuntimeWarning,

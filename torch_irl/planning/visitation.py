@@ -17,7 +17,7 @@ from typing import Literal
 import torch
 
 from torch_irl.mdp import TabularMDP
-from torch_irl.planning.bellman import default_tol, policy_matrix, stopped, use_exact
+from torch_irl.planning.bellman import Stopping, default_tol, policy_matrix, use_exact
 
 __all__ = ["discounted_occupancy", "finite_occupancy", "state_visitation"]
 
@@ -45,7 +45,7 @@ def discounted_occupancy(
         policy: (S, A) policy, zero on disallowed actions.
         state_source: (S,) mass injected at the states.
         action_source: optional (S, A) mass injected at the state-action pairs.
-        tol: stopping tolerance, max|Δu| ≤ tol·max(1, max|u|).
+        tol: the relative accuracy (:class:`~torch_irl.planning.bellman.Stopping`, L1 norm).
         max_iters: most sweeps.
 
     Returns:
@@ -56,15 +56,15 @@ def discounted_occupancy(
         b = b + mdp.discount * mdp.push(action_source)
     b = _live(mdp, b)
     u = b
-    converged = False
+    rule = Stopping(mdp, tol, norm="l1", what="the occupancy solve")
     n = 0
     for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
         u_new = b + mdp.discount * _live(mdp, mdp.push(policy * u[:, None]))
-        converged = stopped(u_new, u, tol)
+        stop = rule.done(u_new, u)
         u = u_new
-        if converged:
+        if stop:
             break
-    return u, n, converged
+    return u, n, rule.converged
 
 
 def finite_occupancy(
@@ -163,9 +163,11 @@ def state_visitation(
     else:
         tol = default_tol(mdp.dtype) if tol is None else tol
         d, n, converged = discounted_occupancy(mdp, policy, p0, tol=tol, max_iters=max_iters)
-        if not converged:
-            raise ValueError(
-                f"the visitation did not converge in {n} sweeps (tol {tol}); with discount 1 "
-                "the policy may not reach a terminal state with probability 1"
+        if not converged and n == max_iters:  # (short of it: stalled at rounding, warned)
+            hint = (
+                "; with discount 1 the policy may not reach a terminal state with probability 1"
+                if mdp.discount == 1
+                else ""
             )
+            raise ValueError(f"the visitation did not converge in {n} sweeps (tol {tol}){hint}")
     return d[:, None] * policy if state_action else d

@@ -49,8 +49,8 @@ __all__ = [
 
 
 class TrainingDiverged(FloatingPointError):
-    """The loss or gradient became non-finite; the parameters are those of the last good
-    step."""
+    """The loss or gradient became non-finite (the parameters are those of the last good
+    step), or the visitation gap stayed far above its best (they are the best step's)."""
 
 
 #: Optimisers that cannot take MaxEnt's dense gradients.
@@ -105,6 +105,14 @@ class MaxEntConfig:
         planner_max_iters: most planner sweeps per step.
         warm_start: start each soft planning from the previous step's values.
         gradient: ``"implicit"`` or ``"unrolled"`` soft value iteration gradient.
+        divergence_factor: the run has diverged when the visitation gap ‖μ̃ − D‖₁ stays
+            above this multiple of its best value ...
+        divergence_patience: ... for this many consecutive steps (0: never stop for it);
+            the parameters are then put back to the best step's.
+        reward_limit: the run has also diverged when the learned reward's range
+            max r − min r exceeds this multiple of ``temperature`` (None: no limit): beyond
+            ~40τ the soft policy is deterministic to below float resolution, and no
+            gradient information comes back.
     """
 
     planner: Literal["soft", "value_iteration", "policy_iteration"] = "soft"
@@ -120,6 +128,9 @@ class MaxEntConfig:
     planner_max_iters: int = 10_000
     warm_start: bool = True
     gradient: Literal["implicit", "unrolled"] = "implicit"
+    divergence_factor: float = 2.0
+    divergence_patience: int = 20
+    reward_limit: float | None = 1e6
 
     def __post_init__(self) -> None:
         check_field_types(self)
@@ -144,6 +155,12 @@ class MaxEntConfig:
             raise ValueError(f"planner_max_iters must be >= 1, got {self.planner_max_iters}")
         if self.gradient not in ("implicit", "unrolled"):
             raise ValueError(f"gradient must be 'implicit' or 'unrolled', got {self.gradient!r}")
+        if not (math.isfinite(self.divergence_factor) and self.divergence_factor > 1):
+            raise ValueError(f"divergence_factor must be > 1, got {self.divergence_factor!r}")
+        if self.divergence_patience < 0:
+            raise ValueError(f"divergence_patience must be >= 0, got {self.divergence_patience}")
+        if self.reward_limit is not None and not self.reward_limit > 0:
+            raise ValueError(f"reward_limit must be positive or None, got {self.reward_limit!r}")
 
 
 @dataclass(frozen=True)
@@ -278,6 +295,9 @@ class MaxEntIRL:
         self.step = 0
         self.history: list[dict[str, float]] = []
         self.converged = False
+        # The best step so far by the visitation gap, for the divergence rule.
+        self._best: dict[str, Any] = {"gap": math.inf, "step": 0, "model": None}
+        self._above = 0
 
     # ---------------------------------------------------------------------- pieces
     def reward(self) -> torch.Tensor:
@@ -343,6 +363,7 @@ class MaxEntIRL:
             r = self.model(self.features)
             if not bool(torch.isfinite(r.detach()).all()):
                 raise self._diverged("the reward is not finite")
+            spread = float(r.detach().max() - r.detach().min())
             visitation, objective, info = self._visitation(r)
             gap = self.expert.visitation - visitation
             # −∂L/∂r, scaled by the expected number of decisions so that lr is scale-free.
@@ -366,6 +387,7 @@ class MaxEntIRL:
                         "irl/objective": objective,
                         "irl/visitation_gap_l1": float(abs_gap.sum()),
                         "irl/visitation_gap_linf": float(abs_gap.max()),
+                        "irl/reward_range": spread,
                         **info,
                     }
                 )
@@ -404,6 +426,7 @@ class MaxEntIRL:
             except TrainingDiverged:
                 self.model.load_state_dict(snapshot)
                 raise
+            self._watch_divergence(metrics, snapshot)
             if metrics["irl/visitation_gap_linf"] <= self.config.tol:
                 # θ_k already matched; undo the step taken from it.
                 self.model.load_state_dict(snapshot)
@@ -422,6 +445,44 @@ class MaxEntIRL:
             converged=self.converged,
             n_steps=self.step,
             metrics=dict(self.history[-1]) if self.history else {},
+        )
+
+    def _watch_divergence(
+        self, metrics: dict[str, float], snapshot: dict[str, torch.Tensor]
+    ) -> None:
+        """The divergence rules (docs/algorithms/maxent.md#divergence): a gap above
+        ``divergence_factor`` × its best for ``divergence_patience`` steps in a row, or a
+        reward range beyond ``reward_limit`` × τ, ends the run at the best parameters."""
+        cfg, best = self.config, self._best
+        gap, spread = metrics["irl/visitation_gap_l1"], metrics["irl/reward_range"]
+        if cfg.reward_limit is not None and spread > cfg.reward_limit * cfg.temperature:
+            self._fall_back(
+                f"the reward's range {spread:.3g} exceeds reward_limit × temperature = "
+                f"{cfg.reward_limit * cfg.temperature:g}"
+            )
+        if gap < best["gap"]:
+            self._best = {"gap": gap, "step": self.step, "model": snapshot}
+            self._above = 0
+            return
+        if not cfg.divergence_patience or gap <= cfg.divergence_factor * best["gap"]:
+            self._above = 0
+            return
+        self._above += 1
+        if self._above >= cfg.divergence_patience:
+            self._fall_back(
+                f"the visitation gap ‖μ̃ − D‖₁ = {gap:.3g} has stayed above "
+                f"{cfg.divergence_factor:g}× its best ({best['gap']:.3g}) for "
+                f"{cfg.divergence_patience} steps"
+            )
+
+    def _fall_back(self, what: str) -> None:
+        best = self._best
+        if best["model"] is not None:
+            self.model.load_state_dict(best["model"])
+        raise TrainingDiverged(
+            f"MaxEnt step {self.step}: {what}: the optimisation diverges (a learning rate of "
+            f"{self.config.lr:g} too large?); the parameters are those of step {best['step']}, "
+            f"whose gap {best['gap']:.3g} was the best"
         )
 
     @property
@@ -454,6 +515,8 @@ class MaxEntIRL:
             "optimizer": self.optimizer.state_dict(),
             "planner_values": self.planner.warm_values,
             "history": list(self.history),
+            "best": dict(self._best),
+            "above": self._above,
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -465,3 +528,5 @@ class MaxEntIRL:
         values = state["planner_values"]
         self.planner.warm_values = None if values is None else values.to(self.mdp.device)
         self.history = list(state["history"])
+        self._best = dict(state["best"])
+        self._above = int(state["above"])
