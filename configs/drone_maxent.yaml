@@ -19,7 +19,7 @@ trainer:
   optimizer: adam
   lr: 0.05
   max_steps: 200
-  tol: 0.001
+  tol: 0.001  # not reachable with five features (the gap stays near 0.36): the budget ends the run
 evaluation:
   n_episodes: 2000
   max_length: 200

@@ -19,7 +19,7 @@ trainer:
   optimizer: adam
   lr: 0.1
   max_steps: 300
-  tol: 0.001
+  tol: 0.07  # holes and sampling leave a gap of 0.05-0.07 (docs/algorithms/maxent.md)
 evaluation:
   n_episodes: 2000
   max_length: 100

@@ -21,4 +21,4 @@ trainer:
   name: maxent
   lr: 0.1
   max_steps: 300
-  tol: 0.001
+  tol: 0.02  # the gap 80 sampled demonstrations let it reach in 300 steps (docs/algorithms/maxent.md)

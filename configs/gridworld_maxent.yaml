@@ -28,7 +28,7 @@ trainer:
   optimizer: adam
   lr: 0.1
   max_steps: 300
-  tol: 0.001
+  tol: 0.02  # the gap 160 sampled demonstrations let it reach in 300 steps (docs/algorithms/maxent.md)
 evaluation:
   n_episodes: 1000
   max_length: 100

@@ -25,6 +25,6 @@ trainer:
   optimizer: sgd
   lr: 0.5
   max_steps: 200
-  tol: 0.001
+  tol: 0.03  # the classic mode's plateau with these demonstrations (docs/algorithms/maxent.md)
 evaluation:
   temperature: 0.1

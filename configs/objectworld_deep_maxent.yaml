@@ -25,7 +25,7 @@ trainer:
   lr: 0.01
   l2: 0.0001
   max_steps: 500
-  tol: 0.001
+  tol: 0.001  # the deep model's gap wanders at 0.04-0.07 with 51 demonstrations: the budget ends the run
 logging:
   checkpoint_every: 50
   image_every: 250

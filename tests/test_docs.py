@@ -125,3 +125,14 @@ def test_relative_links_and_images_in_the_docs_exist():
             if not (page.parent / target).exists():
                 missing.append(f"{page.relative_to(ROOT)} → {target}")
     assert not missing, missing
+
+
+def test_repository_paths_named_in_the_docs_exist():
+    named = re.compile(r"`((?:torch_irl|tests|benchmarks|docs|configs|examples)/[\w./-]+)`")
+    missing = [
+        f"{page.relative_to(ROOT)} → {path}"
+        for page in PAGES
+        for path in named.findall(page.read_text(encoding="utf-8"))
+        if not (ROOT / path.rstrip(".")).exists()
+    ]
+    assert not missing, missing

@@ -219,11 +219,9 @@ def test_tensorboard_events_hold_the_documented_tags(tmp_path):
     assert len(acc.Images("images/learned_reward")) == 2  # at step 3 and at the end
     assert "params/weight" in tags["histograms"]
     assert "config/text_summary" in tags["tensors"]
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    hp = EventAccumulator(str(tmp_path / "run" / "tensorboard" / "hparams"))
-    hp.Reload()
-    assert hp.PluginTagToContent("hparams") and "eval/evd" in hp.Tags()["scalars"]
+    # The HParams summary lives in the run itself: no sub-run repeating every scalar.
+    assert acc.PluginTagToContent("hparams")
+    assert not (tmp_path / "run" / "tensorboard" / "hparams").exists()
     # Every logged tag is documented in the logging glossary.
     glossary = (ROOT / "docs" / "logging.md").read_text()
     for tag in tags["scalars"] + tags["images"]:
@@ -287,7 +285,9 @@ def test_world_file_round_trip_and_errors(tmp_path):
 def test_console_script_entry_point(tmp_path, capsys):
     from torch_irl.experiment import main
 
-    assert main(["--help"]) == 0 and "usage: torch-irl train" in capsys.readouterr().out
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "usage: torch-irl COMMAND" in out and "  train   train from a YAML config" in out
     assert main(["fit"]) == 2 and "unknown command 'fit'" in capsys.readouterr().err
     config = ROOT / "configs" / "gridworld_maxent.yaml"
     args = [
@@ -304,7 +304,7 @@ def test_console_script_entry_point(tmp_path, capsys):
     script = Path(sys.executable).parent / "torch-irl"
     if script.exists():  # installed by pip install -e .
         out = subprocess.run([str(script), "--help"], capture_output=True, text=True)
-        assert out.returncode == 0 and "torch-irl train" in out.stdout
+        assert out.returncode == 0 and "train from a YAML config" in out.stdout
 
 
 def test_a_run_from_a_demo_file_resumes_from_its_run_directory(tmp_path):

@@ -450,3 +450,51 @@ def test_shortest_path_iterations_estimate_their_rate():
     assert float((res.values - exact).abs().max()) <= 1e-9 * scale
     ev = policy_evaluation(world.mdp, world.true_reward, res.policy, method="iterative")
     assert ev.converged and float((ev.values - exact).abs().max()) <= 1e-9 * scale
+
+
+# --------------------------------------------------------------------- D. first contact
+def test_a_run_explains_itself_on_the_console(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert train_main([*_args(GRID, run_dir), "--set", "trainer.tol=0"]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert lines[0] == f"run directory: {run_dir}"  # at the start
+    progress = [line for line in lines if line.startswith("step ")]
+    assert progress and progress[-1].startswith("step 4/4  loss ")  # not a terminal
+    assert "stopped: step budget reached (4 steps)" in out
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["status"].startswith("step budget reached")
+    capsys.readouterr()
+    assert train_main([*_args(GRID, tmp_path / "met"), "--set", "trainer.tol=10"]) == 0
+    assert "stopped: converged: ‖μ̃ − D‖∞" in capsys.readouterr().out
+
+
+def test_pictures_are_files_and_evaluation_can_be_a_curve(tmp_path):
+    from test_experiment import _events
+
+    run_dir = tmp_path / "run"
+    assert train_main([*_args(GRID, run_dir), "--set", "evaluation.every=2"]) == 0
+    for name in ("true_reward", "learned_reward", "trajectories"):
+        assert (run_dir / f"{name}.png").stat().st_size > 1000
+    acc, _, _ = _events(run_dir)
+    assert [e.step for e in acc.Scalars("eval/evd")] == [2, 4]
+
+
+def test_frozenlake_runs_draw_pictures(tmp_path):
+    pytest.importorskip("gymnasium")
+    from test_experiment import _events
+
+    run_dir = tmp_path / "run"
+    config = ROOT / "configs" / "frozenlake_maxent.yaml"
+    assert train_main(_args(config, run_dir, "expert.n_demos=20")) == 0
+    _, tags, _ = _events(run_dir)
+    assert {"images/true_reward", "images/learned_reward"} <= set(tags["images"])
+    assert (run_dir / "trajectories.png").exists()
+
+
+def test_the_console_script_lists_its_commands(capsys):
+    from torch_irl.experiment import main
+
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "commands:" in out and "train" in out and "torch-irl train --help" in out

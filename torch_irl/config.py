@@ -261,17 +261,21 @@ class EvaluationConfig:
         n_episodes: episodes sampled for the success rate and expected return estimates.
         max_length: step limit of those episodes.
         temperature: τ of the soft expected value difference.
+        every: also evaluate every this many trainer steps, so that the ``eval/`` metrics
+            are curves in TensorBoard (0: only at the end).
     """
 
     n_episodes: int = 1000
     max_length: int = 200
     temperature: float = 1.0
+    every: int = 0
 
     def __post_init__(self) -> None:
         check_field_types(self)
         _require(self.n_episodes >= 1, f"n_episodes must be >= 1, got {self.n_episodes}")
         _require(self.max_length >= 1, f"max_length must be >= 1, got {self.max_length}")
         _require(self.temperature > 0, f"temperature must be positive, got {self.temperature}")
+        _require(self.every >= 0, f"every must be >= 0, got {self.every}")
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ Tags live in documented namespaces (docs/logging.md): ``train/``, ``irl/``, ``pl
 from __future__ import annotations
 
 import sys
+import time
 import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -19,15 +20,28 @@ import torch
 __all__ = ["RunLogger"]
 
 
+#: Metrics shown in progress lines and on the bar, when a trainer logs them.
+PROGRESS_KEYS = {
+    "train/loss": "loss",
+    "irl/visitation_gap_linf": "gap",
+    "path/validation_log_loss": "hold-out loss",
+    "train/episode_return": "return",
+    "train/success_rate": "success",
+}
+
+
 class RunLogger:
     """Scalars, images, histograms, text and hparams for one run.
+
+    Progress: a bar on a terminal (stderr); otherwise (a log file, CI) a line on stdout
+    about every twentieth of the run: ``step 25/300  loss 0.123  gap 1.2e-02  3.1 s``.
 
     Args:
         log_dir: where the TensorBoard events go (None: no events).
         total_steps: the step budget, for the progress bar.
         start_step: the step a resumed run starts from (later events of the killed run are
             purged from TensorBoard's view).
-        progress: show a progress bar (only when stderr is a terminal).
+        progress: show progress (a bar or lines, as above).
     """
 
     def __init__(
@@ -44,22 +58,30 @@ class RunLogger:
 
             self.writer = SummaryWriter(str(log_dir), purge_step=start_step or None)
         self.bar: Any = None
+        self.total = total_steps
+        self.every = 0  # progress lines every this many steps (0: none)
+        self.started = time.perf_counter()
         if progress and sys.stderr.isatty():
             from tqdm import tqdm
 
             self.bar = tqdm(total=total_steps, initial=start_step, unit="step", leave=False)
+        elif progress:
+            self.every = max(1, -(-total_steps // 20))
 
     def __call__(self, step: int, metrics: Mapping[str, float]) -> None:
         """Log a step's scalars (the trainer's ``logger`` callable)."""
         if self.writer is not None:
             for key, value in metrics.items():
                 self.writer.add_scalar(key, value, step)
+        shown = {name: metrics[key] for key, name in PROGRESS_KEYS.items() if key in metrics}
         if self.bar is not None:
             self.bar.n = step
-            gap = metrics.get("irl/visitation_gap_linf")
-            if gap is not None:
-                self.bar.set_postfix(gap=f"{gap:.2e}", refresh=False)
+            self.bar.set_postfix({k: f"{v:.3g}" for k, v in shown.items()}, refresh=False)
             self.bar.refresh()
+        elif self.every and (step % self.every == 0 or step == self.total):
+            values = "  ".join(f"{k} {v:.4g}" for k, v in shown.items())
+            elapsed = time.perf_counter() - self.started
+            print(f"step {step}/{self.total}  {values}  {elapsed:.1f} s", flush=True)
 
     def scalars(self, step: int, metrics: Mapping[str, float]) -> None:
         """Log scalars without touching the progress bar (e.g. ``eval/``)."""
@@ -95,13 +117,15 @@ class RunLogger:
     def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float], step: int) -> None:
         """Log the flattened config as hparams with the final metrics.
 
-        They go to the sub-run ``hparams`` (TensorBoard writes the metrics again as scalars
-        there, which would duplicate the main run's tags).
+        Only the HParams summary is written, into the run itself, whose scalars already hold
+        the metrics (``add_hparams`` would write every metric again in a sub-run, listing
+        each run twice).
         """
         if self.writer is not None:
-            self.writer.add_hparams(
-                dict(hparams), dict(metrics), run_name="hparams", global_step=step
-            )
+            from torch.utils.tensorboard.summary import hparams as summarise
+
+            for summary in summarise(dict(hparams), dict(metrics)):
+                self.writer.file_writer.add_summary(summary, step)
 
     def close(self) -> None:
         if self.bar is not None:

@@ -72,17 +72,31 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         print(f"  {key:32s} {summary[key]:.6g}")
     for key, why in summary["skipped"].items():
         print(f"  {key:32s} skipped: {why}")
-    print(f"  steps {summary['steps']}, converged {summary['converged']}")
+    print(f"  stopped: {summary.get('status') or summary['steps']}")
     return 0
 
 
+#: The console script's subcommands: name → (one-line summary, entry point).
+COMMANDS = {
+    "train": ("train from a YAML config and write a run directory", train_main),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: torch-irl COMMAND [ARGS ...]", "", "commands:"]
+    lines += [f"  {name:8s}{summary}" for name, (summary, _) in COMMANDS.items()]
+    lines += ["", "torch-irl COMMAND --help describes a command, e.g. torch-irl train --help"]
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``torch-irl``: the console script (subcommand ``train``)."""
+    """``torch-irl``: the console script; ``torch-irl --help`` lists the commands."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: torch-irl train CONFIG [--set KEY=VALUE ...] [--run-dir DIR] [--resume DIR]")
+        print(_usage())
         return 0 if argv else 2
-    if argv[0] != "train":
-        print(f"error: unknown command {argv[0]!r}; the command is 'train'", file=sys.stderr)
+    if argv[0] not in COMMANDS:
+        known = ", ".join(COMMANDS)
+        print(f"error: unknown command {argv[0]!r}; the commands are: {known}", file=sys.stderr)
         return 2
-    return train_main(argv[1:])
+    return COMMANDS[argv[0]][1](argv[1:])

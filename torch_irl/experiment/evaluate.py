@@ -10,12 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 from torch_irl.data import rollout
 from torch_irl.envs.render import render_world
 from torch_irl.experiment.build import Setup, seeded
-from torch_irl.logger import RunLogger
 from torch_irl.metrics import (
     expected_return,
     expected_value_difference,
@@ -27,7 +27,7 @@ from torch_irl.metrics import (
 from torch_irl.planning import state_visitation, value_iteration
 from torch_irl.trainers.protocol import TrainerResult
 
-__all__ = ["Evaluation", "acting_policy", "evaluate", "log_images"]
+__all__ = ["Evaluation", "acting_policy", "evaluate", "pictures"]
 
 #: Why the reward metrics are skipped for a trainer that learns only a policy.
 NO_REWARD = "the trainer learns a policy, not a reward"
@@ -117,11 +117,13 @@ def evaluate(setup: Setup, result: TrainerResult) -> Evaluation:
     return Evaluation(out, skipped)
 
 
-def log_images(setup: Setup, logger: RunLogger, result: TrainerResult, step: int) -> None:
-    """The reward and policy pictures of a grid world (docs/logging.md#images)."""
+def pictures(setup: Setup, result: TrainerResult) -> dict[str, np.ndarray]:
+    """The reward and policy pictures of a grid world by name (docs/logging.md#images);
+    none for a world without a grid."""
     world = setup.world
     if world.coords is None or world.layout is None:
-        return
+        return {}
+    drawn: dict[str, np.ndarray] = {}
     acting = acting_policy(setup, result)
     layers = [0, 1] if world.coords.shape[1] == 3 else [0]
 
@@ -143,25 +145,18 @@ def log_images(setup: Setup, logger: RunLogger, result: TrainerResult, step: int
     for layer in layers:
         suffix = f"_carrying{layer}" if len(layers) > 1 else ""
         for tag, r in rewards:
-            logger.image(
-                f"images/{tag}{suffix}",
-                render_world(
-                    world,
-                    values=per_state(r),
-                    policy=acting,
-                    carrying=layer,
-                    title=tag.replace("_", " "),
-                ),
-                step,
-            )
-        logger.image(
-            f"images/trajectories{suffix}",
-            render_world(
+            drawn[f"{tag}{suffix}"] = render_world(
                 world,
+                values=per_state(r),
                 policy=acting,
-                trajectories=demos,
                 carrying=layer,
-                title="learned policy: 10 rollouts",
-            ),
-            step,
+                title=tag.replace("_", " "),
+            )
+        drawn[f"trajectories{suffix}"] = render_world(
+            world,
+            policy=acting,
+            trajectories=demos,
+            carrying=layer,
+            title="learned policy: 10 rollouts",
         )
+    return drawn

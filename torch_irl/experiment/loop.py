@@ -20,7 +20,7 @@ import yaml
 from torch_irl.config import ExperimentConfig, config_to_dict
 from torch_irl.data import Demonstrations
 from torch_irl.experiment.build import Setup, build
-from torch_irl.experiment.evaluate import evaluate, log_images
+from torch_irl.experiment.evaluate import evaluate, pictures
 from torch_irl.experiment.rundir import (
     RunDirectoryError,
     RunLock,
@@ -220,14 +220,19 @@ def _train_and_evaluate(
 ) -> dict[str, Any]:
     log = setup.config.logging
     trainer = setup.trainer
-    every = max(1, log.checkpoint_every)
+    chunk = max(1, log.checkpoint_every)
     while not trainer.done:
         before = trainer.step
         try:
-            trainer.fit(steps=every)
+            trainer.fit(steps=chunk)
         except TrainingDiverged:  # keep the parameters the trainer fell back to
             _save_parameters(trainer, run_dir)
             raise
+        if trainer.step == before and not trainer.done:
+            raise RuntimeError(
+                f"{type(trainer).__name__}.fit(steps={chunk}) made no progress at step "
+                f"{before}: a trainer must take a step or be done"
+            )
         _checkpoint(setup, run_dir, resolved)
         step = trainer.step
         if trainer.done:  # the final histograms and images follow below
@@ -235,19 +240,24 @@ def _train_and_evaluate(
         if log.histogram_every and step // log.histogram_every > before // log.histogram_every:
             logger.histograms(trainer.named_parameters(), step)
         if log.image_every and step // log.image_every > before // log.image_every:
-            log_images(setup, logger, trainer.fit(steps=0), step)
+            for name, image in pictures(setup, trainer.fit(steps=0)).items():
+                logger.image(f"images/{name}", image, step)
+        each = setup.config.evaluation.every
+        if each and step // each > before // each:
+            logger.scalars(step, evaluate(setup, trainer.fit(steps=0)).metrics)
     result = trainer.fit(steps=0)
     evaluation = evaluate(setup, result)
     logger.scalars(trainer.step, evaluation.metrics)
+    final = {k: v for k, v in result.metrics.items() if not k.startswith("time/")}
+    last = trainer.history[-1] if trainer.history else {}
+    logger.scalars(trainer.step, {k: v for k, v in final.items() if k not in last})
     if evaluation.skipped:
         logger.text("eval/skipped", _markdown_table(evaluation.skipped, ("metric", "why")))
     if log.histogram_every:
         logger.histograms(trainer.named_parameters(), trainer.step)
-    log_images(setup, logger, result, trainer.step)
-    for name, image in trainer.figures().items():
+    for name, image in {**pictures(setup, result), **trainer.figures()}.items():
         logger.image(f"images/{name}", image, trainer.step)
         save_png(run_dir / f"{name}.png", image)
-    final = {k: v for k, v in result.metrics.items() if not k.startswith("time/")}
     hp_metrics = {k: v for k, v in {**final, **evaluation.metrics}.items() if math.isfinite(v)}
     logger.hparams(_flat(resolved), hp_metrics, trainer.step)
     if result.reward is not None:
@@ -257,6 +267,7 @@ def _train_and_evaluate(
     summary = {
         "steps": trainer.step,
         "converged": bool(result.converged),
+        "status": result.status,
         **final,
         **evaluation.metrics,
         "skipped": evaluation.skipped,

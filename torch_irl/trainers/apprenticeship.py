@@ -257,6 +257,7 @@ class ApprenticeshipResult:
         converged: every solved point met the tolerance.
         n_steps: path points solved.
         metrics: the chosen point's metrics (for metrics.json).
+        status: why training stopped, in one line.
     """
 
     theta: torch.Tensor
@@ -268,6 +269,7 @@ class ApprenticeshipResult:
     converged: bool
     n_steps: int
     metrics: dict[str, float] = field(repr=False)
+    status: str = ""
 
     @property
     def reward(self) -> None:
@@ -496,6 +498,18 @@ class RBFLogisticApprenticeship:
         )
         theta = theta.to(self.mdp.device)
         metrics = {} if best < 0 else {**self.path[best], "selection/index": float(best)}
+        name = "B" if self.config.regularizer == "constraint" else "λ"
+        solved = f"{self.step} of {self.total_steps} path points solved"
+        if best >= 0:
+            loss, error = (self.path[best][f"path/validation_{k}"] for k in ("log_loss", "error"))
+            unmet = sum(p["path/converged"] != 1.0 for p in self.path)
+            status = (
+                f"{'path done' if self.done else solved}: chose {name} = "
+                f"{self.regularizers[best]:.4g} (hold-out log-loss {loss:.3g}, error {error:.3g})"
+                + (f"; {unmet} points did not meet tol" if unmet else "")
+            )
+        else:
+            status = solved
         return ApprenticeshipResult(
             theta=theta,
             policy=boltzmann_policy(self.mdp, self.features, theta),
@@ -506,6 +520,7 @@ class RBFLogisticApprenticeship:
             converged=all(p["path/converged"] == 1.0 for p in self.path),
             n_steps=self.step,
             metrics=metrics,
+            status=status,
         )
 
     def named_parameters(self) -> Iterator[tuple[str, torch.Tensor]]:

@@ -209,6 +209,7 @@ class MaxEntResult:
         converged: the visitation gap fell below ``tol`` within the budget.
         n_steps: optimiser steps taken in total.
         metrics: the last step's metrics (for metrics.json).
+        status: why training stopped, in one line.
     """
 
     reward: torch.Tensor
@@ -217,6 +218,7 @@ class MaxEntResult:
     converged: bool
     n_steps: int
     metrics: dict[str, float] = field(default_factory=dict, repr=False)
+    status: str = ""
 
 
 class MaxEntIRL:
@@ -445,7 +447,20 @@ class MaxEntIRL:
             converged=self.converged,
             n_steps=self.step,
             metrics=dict(self.history[-1]) if self.history else {},
+            status=self._status(),
         )
+
+    def _status(self) -> str:
+        tol = self.config.tol
+        gap = self.history[-1]["irl/visitation_gap_linf"] if self.history else math.nan
+        if self.converged:
+            return f"converged: ‖μ̃ − D‖∞ = {gap:.2e} ≤ tol {tol:g} at step {self.step}"
+        if self.step >= self.config.max_steps:
+            return (
+                f"step budget reached ({self.config.max_steps} steps): ‖μ̃ − D‖∞ = {gap:.2e} "
+                f"> tol {tol:g}"
+            )
+        return f"step {self.step} of {self.config.max_steps}: ‖μ̃ − D‖∞ = {gap:.2e}"
 
     def _watch_divergence(
         self, metrics: dict[str, float], snapshot: dict[str, torch.Tensor]

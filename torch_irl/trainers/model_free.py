@@ -159,6 +159,7 @@ class TDResult:
         converged: True once every episode has run (there is no other stopping rule).
         n_steps: trainer steps taken.
         metrics: totals for metrics.json.
+        status: where training stands, in one line.
     """
 
     q_values: torch.Tensor
@@ -171,6 +172,7 @@ class TDResult:
     converged: bool
     n_steps: int
     metrics: dict[str, float] = field(repr=False)
+    status: str = ""
 
     @property
     def reward(self) -> None:
@@ -351,6 +353,13 @@ class TemporalDifference:
             if n
             else math.nan,
         }
+        done = "all" if self.done else f"{n} of"
+        status = (
+            f"{done} {self.config.n_episodes} episodes run ({self.env_steps:,} steps); the last "
+            f"tenth delivered {100 * metrics['train/final_success_rate']:.0f}% of the time"
+            if n
+            else "no episode run yet"
+        )
         return TDResult(
             q_values=self.q.clone(),
             policy=greedy_policy(self.q),
@@ -362,6 +371,7 @@ class TemporalDifference:
             converged=self.done,
             n_steps=self.step,
             metrics=metrics,
+            status=status,
         )
 
     def named_parameters(self) -> Iterator[tuple[str, torch.Tensor]]:

@@ -32,6 +32,11 @@ class TrainerResult(Protocol):
     @property
     def metrics(self) -> dict[str, float]: ...
 
+    @property
+    def status(self) -> str:
+        """Why training stopped (or where it stands), in one line for the user."""
+        ...
+
 
 class Trainer(Protocol):
     """What the experiment needs of a trainer.
