@@ -498,3 +498,23 @@ def test_the_console_script_lists_its_commands(capsys):
     assert main(["--help"]) == 0
     out = capsys.readouterr().out
     assert "commands:" in out and "train" in out and "torch-irl train --help" in out
+
+
+def test_a_full_disk_mid_run_is_one_line(tmp_path, capsys, monkeypatch):
+    import errno
+
+    import torch_irl.files as files
+
+    real = files.atomic_write
+
+    def full(path, write):
+        if Path(path).name == "metrics.json":
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, write)
+
+    monkeypatch.setattr(files, "atomic_write", full)
+    run_dir = tmp_path / "run"
+    assert train_main(_args(GRID, run_dir)) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {run_dir / 'metrics.json'}: No space left on device"
+    assert (run_dir / "checkpoint.pt").exists()  # what was written stays
