@@ -115,6 +115,20 @@ def _kill_after_a_step(proc: subprocess.Popen, checkpoint: Path) -> None:
     proc.send_signal(signal.SIGKILL)
 
 
+def _full_and_killed(config: Path, common: list[str], tmp_path: Path) -> tuple[Path, Path]:
+    """Run directories of an uninterrupted run and of the same run SIGKILLed mid-way."""
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    assert _cli([str(config), "--run-dir", str(full), *common]).wait(timeout=600) == 0
+    proc = _cli(
+        [str(config), "--run-dir", str(killed), *common],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    _kill_after_a_step(proc, killed / "checkpoint.pt")
+    proc.wait()
+    return full, killed
+
+
 RESUMED = {
     "gridworld_maxent": ["trainer.max_steps=60", "trainer.tol=0", "logging.checkpoint_every=5"],
     "drone_sarsa": [
@@ -138,17 +152,7 @@ def test_resume_after_a_kill_ends_with_the_uninterrupted_parameters(tmp_path, na
     common = []
     for o in [*RESUMED[name], "logging.image_every=0"]:
         common += ["--set", o]
-    full = tmp_path / "full"
-    assert _cli([str(config), "--run-dir", str(full), *common]).wait(timeout=600) == 0
-
-    killed = tmp_path / "killed"
-    proc = _cli(
-        [str(config), "--run-dir", str(killed), *common],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    _kill_after_a_step(proc, killed / "checkpoint.pt")
-    proc.wait()
+    full, killed = _full_and_killed(config, common, tmp_path)
     state = torch.load(killed / "checkpoint.pt", weights_only=True)
     total = torch.load(full / "checkpoint.pt", weights_only=True)["trainer"]["step"]
     assert 0 < state["trainer"]["step"] < total, "the run was not killed mid-way"

@@ -119,7 +119,7 @@ def test_resume_refuses_an_edited_config_naming_the_keys(tmp_path, capsys):
 
 def test_resume_trains_on_the_saved_demonstrations_not_the_file(tmp_path):
     """A killed run resumed after its demos file changed ends as if nothing had changed."""
-    from test_experiment import _cli, _kill_after_a_step
+    from test_experiment import _cli, _full_and_killed
 
     demos = tmp_path / "demos.npz"
     demos.write_bytes((ROOT / "configs" / "data" / "gridworld_demos.npz").read_bytes())
@@ -129,16 +129,7 @@ def test_resume_trains_on_the_saved_demonstrations_not_the_file(tmp_path):
     path.write_text(yaml.safe_dump(config))
     common = ["--set", "trainer.max_steps=40", "--set", "trainer.tol=0"]
     common += ["--set", "logging.checkpoint_every=2", "--set", "evaluation.n_episodes=10"]
-    full = tmp_path / "full"
-    assert _cli([str(path), "--run-dir", str(full), *common]).wait(timeout=600) == 0
-    killed = tmp_path / "killed"
-    proc = _cli(
-        [str(path), "--run-dir", str(killed), *common],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    _kill_after_a_step(proc, killed / "checkpoint.pt")
-    proc.wait()
+    full, killed = _full_and_killed(path, common, tmp_path)
     world = gridworld(layout=config["world"]["layout"], slip=config["world"]["slip"])
     other = rollout(
         world.mdp,

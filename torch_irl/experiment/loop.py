@@ -92,7 +92,8 @@ def run(
         ConfigError: a config problem (nothing is written).
         RunDirectoryError: the directory is in use, not empty (without ``resume``),
             unreadable, or its config was edited since the checkpoint.
-        TrainingDiverged: the loss became non-finite (the last checkpoint is kept).
+        TrainingDiverged: the run diverged (the last checkpoint is kept, and
+            ``parameters.pt`` holds the parameters the trainer fell back to).
     """
     say = announce or (lambda message: None)
     resolved = config_to_dict(config)
@@ -106,18 +107,14 @@ def run(
         run_dir = create_unique(default_run_dir(config))
     else:
         if run_dir.exists() and not (run_dir.is_dir() and is_empty(run_dir)):
-            raise RunDirectoryError(
-                f"run directory {run_dir} exists and is not empty; use --resume {run_dir}"
-            )
+            raise _not_empty(run_dir)
         try:
             run_dir.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise RunDirectoryError(f"cannot create run directory {run_dir}: {err}") from None
     with RunLock(run_dir):
         if not is_empty(run_dir):  # another run got here first
-            raise RunDirectoryError(
-                f"run directory {run_dir} exists and is not empty; use --resume {run_dir}"
-            )
+            raise _not_empty(run_dir)
         say(f"run directory: {run_dir}")
         atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
         setup.train_demos.save(run_dir / "demos_train.npz")
@@ -125,6 +122,12 @@ def run(
             setup.validation_demos.save(run_dir / "demos_validation.npz")
         _checkpoint(setup, run_dir, resolved)  # resumable from the very start
         return _logged(setup, run_dir, resolved, first=True)
+
+
+def _not_empty(run_dir: Path) -> RunDirectoryError:
+    return RunDirectoryError(
+        f"run directory {run_dir} exists and is not empty; use --resume {run_dir}"
+    )
 
 
 def _resume(

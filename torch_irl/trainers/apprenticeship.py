@@ -34,7 +34,7 @@ from torch_irl.data import Demonstrations
 from torch_irl.features import check_finite_features
 from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
-from torch_irl.trainers.protocol import Logger
+from torch_irl.trainers.protocol import Logger, PolicyOnly
 
 __all__ = [
     "ApprenticeshipConfig",
@@ -43,6 +43,7 @@ __all__ = [
     "boltzmann_policy",
     "logistic_loss",
     "logistic_loss_hessian",
+    "regularizer_path",
 ]
 
 
@@ -117,21 +118,27 @@ class ApprenticeshipConfig:
             raise ValueError(f"selection must be 'log_loss' or 'error', got {self.selection!r}")
         if self.solver not in ("newton", "fista"):
             raise ValueError(f"solver must be 'newton' or 'fista', got {self.solver!r}")
-        if not self.tol > 0 or self.max_iters < 1:
-            raise ValueError("tol must be positive and max_iters >= 1")
+        if not self.tol > 0:
+            raise ValueError(f"tol must be positive, got {self.tol}")
+        if self.max_iters < 1:
+            raise ValueError(f"max_iters must be >= 1, got {self.max_iters}")
 
-    def path(self) -> list[float]:
-        """The regulariser values in solving order, from the most regularised (B increasing,
-        λ decreasing); the default λ grid is set by the data (see ``lambdas``)."""
-        if self.regularizer == "constraint":
-            if self.bounds is not None:
-                return [float(b) for b in self.bounds]
-            out = [0.0, 1.0]
-            while out[-1] * 2 < self.max_bound:
-                out.append(out[-1] * 2)
-            return out if out[-1] == self.max_bound else [*out, self.max_bound]
-        assert self.lambdas is not None  # the default grid needs the data: see the trainer
-        return sorted((float(v) for v in self.lambdas), reverse=True)
+
+def regularizer_path(config: ApprenticeshipConfig, *, lambda_max: float) -> list[float]:
+    """The regulariser values in solving order, from the most regularised: B increasing
+    (0, 1, 2, 4, …, C by default), λ decreasing (log-spaced below ``lambda_max`` =
+    ‖∇NLL(0)‖∞ by default)."""
+    if config.regularizer == "constraint":
+        if config.bounds is not None:
+            return [float(b) for b in config.bounds]
+        out = [0.0, 1.0]
+        while out[-1] * 2 < config.max_bound:
+            out.append(out[-1] * 2)
+        return out if out[-1] == config.max_bound else [*out, config.max_bound]
+    if config.lambdas is not None:
+        return sorted((float(v) for v in config.lambdas), reverse=True)
+    grid = np.geomspace(lambda_max * config.lambda_ratio, lambda_max, config.n_lambdas)
+    return [float(v) for v in grid[::-1]]
 
 
 # -------------------------------------------------------------------------- the maths
@@ -243,7 +250,7 @@ def zero_one_error(theta: torch.Tensor, data: SampleCounts) -> float:
 
 # ------------------------------------------------------------------------ the trainer
 @dataclass(frozen=True)
-class ApprenticeshipResult:
+class ApprenticeshipResult(PolicyOnly):
     """What :meth:`RBFLogisticApprenticeship.fit` returns.
 
     Attributes:
@@ -270,11 +277,6 @@ class ApprenticeshipResult:
     n_steps: int
     metrics: dict[str, float] = field(repr=False)
     status: str = ""
-
-    @property
-    def reward(self) -> None:
-        """None: this learner yields a policy, not a reward."""
-        return None
 
 
 class RBFLogisticApprenticeship:
@@ -358,13 +360,8 @@ class RBFLogisticApprenticeship:
         return (states[keep], actions[keep]), (states[held], actions[held])
 
     def _path(self) -> list[float]:
-        cfg = self.config
-        if cfg.regularizer == "constraint" or cfg.lambdas is not None:
-            return cfg.path()
         zero = torch.zeros(self.features.shape[-1], dtype=self.mdp.dtype, device=self.mdp.device)
-        lam_max = float(self._loss(zero)[1].abs().max())
-        grid = np.geomspace(lam_max * cfg.lambda_ratio, lam_max, cfg.n_lambdas)
-        return [float(v) for v in grid[::-1]]
+        return regularizer_path(self.config, lambda_max=float(self._loss(zero)[1].abs().max()))
 
     # ---------------------------------------------------------------------- pieces
     def _loss(

@@ -29,7 +29,7 @@ from torch_irl.data import Demonstrations
 from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning.bellman import greedy_policy
-from torch_irl.trainers.protocol import Logger
+from torch_irl.trainers.protocol import Logger, PolicyOnly
 
 __all__ = [
     "SARSA",
@@ -145,7 +145,7 @@ def _sample_next(
 
 
 @dataclass(frozen=True)
-class TDResult:
+class TDResult(PolicyOnly):
     """What :meth:`TemporalDifference.fit` returns.
 
     Attributes:
@@ -173,11 +173,6 @@ class TDResult:
     n_steps: int
     metrics: dict[str, float] = field(repr=False)
     status: str = ""
-
-    @property
-    def reward(self) -> None:
-        """None: this learner yields a policy, not a reward."""
-        return None
 
 
 class TemporalDifference:

@@ -8,7 +8,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-__all__ = ["Logger", "Trainer", "TrainerResult"]
+__all__ = ["Logger", "PolicyOnly", "Trainer", "TrainerResult"]
 
 #: ``logger(step, metrics)``: called by a trainer after every step.
 Logger = Callable[[int, Mapping[str, float]], None]
@@ -36,6 +36,15 @@ class TrainerResult(Protocol):
     def status(self) -> str:
         """Why training stopped (or where it stands), in one line for the user."""
         ...
+
+
+class PolicyOnly:
+    """Mixin of the results of trainers that learn a policy, not a reward."""
+
+    @property
+    def reward(self) -> None:
+        """None: the trainer yields a policy, not a reward."""
+        return None
 
 
 class Trainer(Protocol):
