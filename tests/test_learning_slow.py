@@ -120,3 +120,13 @@ def test_sarsa_from_expert_delivers_where_plain_sarsa_does_not():
         policy = setup.trainer.fit().policy
         rates[name] = success_probability(world.mdp, policy, max_length=200)
     assert rates["drone_sarsa_from_expert"] >= 0.95 > 0.5 > rates["drone_sarsa"]
+
+
+def test_the_shipped_gridworld_config_meets_its_tol():
+    from torch_irl.config import load_config
+    from torch_irl.experiment import build
+
+    setup = build(load_config(ROOT / "configs" / "gridworld_maxent.yaml"))
+    result = setup.trainer.fit()
+    assert result.converged and result.status.startswith("converged")
+    assert result.n_steps < setup.trainer.config.max_steps

@@ -509,3 +509,18 @@ def test_a_full_disk_mid_run_is_one_line(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err.strip()
     assert err == f"error: {run_dir / 'metrics.json'}: No space left on device"
     assert (run_dir / "checkpoint.pt").exists()  # what was written stays
+
+
+def test_an_uncreatable_run_directory_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert train_main(_args(GRID, blocker / "run")) == 2  # its parent is a file
+    err = capsys.readouterr().err
+    assert "cannot create run directory" in err and len(err.splitlines()) == 1
+
+
+def test_the_project_metadata_uses_an_spdx_licence():
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert project["license"] == "MIT"  # a TOML table is deprecated by setuptools
