@@ -29,6 +29,7 @@ def gridworld(
     goal_terminal: bool = True,
     discount: float = 0.9,
     horizon: int | None = None,
+    macro_cells: int | None = None,
     dtype: torch.dtype = torch.float64,
 ) -> World:
     """A gridworld with actions north, south, east, west, stay.
@@ -51,15 +52,19 @@ def gridworld(
             in that cell (a state reward); replaces ``goal_reward`` and ``step_cost``.
         goal_terminal: goal cells are terminal (absorbing) states.
         discount, horizon: as :class:`TabularMDP`.
+        macro_cells: None for one-hot state features (S of them); m for m² macro-cell
+            indicators instead (Abbeel & Ng 2004): the grid cut into m × m blocks of nearly
+            equal size, feature i = 1 in the cells of block i. Large grids need them: one-hot
+            features take S² entries.
         dtype: float dtype of the MDP.
 
     Returns:
-        A :class:`World` with one-hot state features, ``coords`` (S, 2) and ``layout``.
+        A :class:`World` with its state features, ``coords`` (S, 2) and ``layout``.
 
     Raises:
         ValueError: both or neither of ``size`` and ``layout``, a bad map (the character, row
-            and column are named), a slip outside [0, 1], or ``cell_rewards`` of the wrong
-            shape.
+            and column are named), a slip outside [0, 1], ``cell_rewards`` of the wrong
+            shape, or ``macro_cells`` outside [1, min(rows, cols)].
     """
     if (size is None) == (layout is None):
         raise ValueError("give exactly one of size and layout")
@@ -68,25 +73,32 @@ def gridworld(
         n_rows, n_cols = (size, size) if isinstance(size, int) else size
         if n_rows < 1 or n_cols < 1:
             raise ValueError(f"size must be positive, got {size}")
-        _check_size(n_rows * n_cols, dtype)
+        _check_size(n_rows * n_cols, dtype, macro_cells)
         rows_text = ["." * n_cols for _ in range(n_rows)]
         rows_text[-1] = rows_text[-1][:-1] + "G"
         layout = rows_text
     layout = list(layout)
     n_rows, n_cols = check_layout(layout, GRID_CHARS, what="gridworld")
-    _check_size(n_rows * n_cols, dtype)
+    _check_size(n_rows * n_cols, dtype, macro_cells)
+    if macro_cells is not None and not 1 <= macro_cells <= min(n_rows, n_cols):
+        raise ValueError(
+            f"macro_cells must lie in [1, {min(n_rows, n_cols)}] (the grid is {n_rows} × "
+            f"{n_cols}), got {macro_cells}"
+        )
     if not 0.0 <= slip <= 1.0:
         raise ValueError(f"slip must lie in [0, 1], got {slip}")
-    chars = [[ch for ch in row] for row in layout]
-    wall = torch.tensor([[ch == "#" for ch in row] for row in chars])
+    # The map as an (rows, cols) array of character codes (check_layout made it rectangular).
+    chars = torch.frombuffer(bytearray("".join(layout), "ascii"), dtype=torch.uint8)
+    chars = chars.reshape(n_rows, n_cols)
+    wall = chars == ord("#")
     cell_rows, cell_cols = (~wall).nonzero(as_tuple=True)
     if cell_rows.numel() == 0:
         raise ValueError("gridworld layout has no free cell")
     index = torch.full((n_rows, n_cols), -1, dtype=torch.int64)
     index[cell_rows, cell_cols] = torch.arange(cell_rows.numel())
-    kind = [chars[int(r)][int(c)] for r, c in zip(cell_rows, cell_cols, strict=True)]
-    goal = torch.tensor([k == "G" for k in kind])
-    start = torch.tensor([k == "S" for k in kind])
+    kind = chars[cell_rows, cell_cols]
+    goal = kind == ord("G")
+    start = kind == ord("S")
 
     r2, c2, ok = step_cells(cell_rows, cell_cols, n_rows, n_cols, wall)
     here = torch.arange(cell_rows.numel())[:, None].expand(-1, 5)
@@ -120,7 +132,11 @@ def gridworld(
         name="gridworld",
         mdp=mdp,
         true_reward=reward,
-        features=one_hot_features(n_states, dtype=dtype),
+        features=(
+            one_hot_features(n_states, dtype=dtype)
+            if macro_cells is None
+            else macro_cell_features(cell_rows, cell_cols, n_rows, n_cols, macro_cells, dtype)
+        ),
         coords=torch.stack([cell_rows, cell_cols], dim=1),
         layout=layout,
         action_names=ACTION_NAMES,
@@ -128,7 +144,22 @@ def gridworld(
     )
 
 
-def _check_size(n_cells: int, dtype: torch.dtype) -> None:
-    """The transition table (25 entries a cell) and the one-hot features (S²) must fit."""
+def _check_size(n_cells: int, dtype: torch.dtype, macro_cells: int | None) -> None:
+    """The transition table (25 entries a cell) and the features (S² one-hot) must fit."""
     table = n_cells * 25 * (8 + dtype.itemsize)
-    check_memory(table + n_cells**2 * dtype.itemsize, f"a gridworld of {n_cells} cells")
+    n_features = n_cells if macro_cells is None else macro_cells**2
+    check_memory(table + n_cells * n_features * dtype.itemsize, f"a gridworld of {n_cells} cells")
+
+
+def macro_cell_features(
+    rows: torch.Tensor,
+    cols: torch.Tensor,
+    n_rows: int,
+    n_cols: int,
+    m: int,
+    dtype: torch.dtype = torch.float64,
+) -> torch.Tensor:
+    """(S, m²) indicators of m × m blocks of a grid: cell (r, c) is in block
+    (⌊r·m/rows⌋, ⌊c·m/cols⌋), numbered row-major."""
+    block = (rows * m // n_rows) * m + cols * m // n_cols
+    return torch.nn.functional.one_hot(block, m * m).to(dtype)

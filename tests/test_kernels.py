@@ -1,0 +1,186 @@
+"""The compiled CPU kernels against dense NumPy oracles and against the torch reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import as_numpy, to_tabular
+from oracles import random_dense_mdp
+
+from torch_irl import SoftValueIteration, kernels, soft_value_iteration
+from torch_irl.envs import gridworld, random_mdp
+
+pytestmark = pytest.mark.skipif(kernels.numba is None, reason="Numba is not installed")
+
+
+@pytest.fixture
+def reference(monkeypatch):
+    """Run the block with the torch reference instead of the kernels."""
+
+    class Switch:
+        def __enter__(self):
+            monkeypatch.setenv("TORCH_IRL_KERNELS", "torch")
+
+        def __exit__(self, *exc):
+            monkeypatch.delenv("TORCH_IRL_KERNELS")
+
+    return Switch()
+
+
+def _mdp(seed: int, dtype=torch.float64):
+    rng = np.random.default_rng(seed)
+    m = random_dense_mdp(rng, 9, 3, gamma=0.9, branching=4, n_terminal=2, disallow=0.3)
+    return m, to_tabular(m, dtype=dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_expected_next_and_push_equal_dense_products(dtype):
+    m, mdp = _mdp(0, dtype)
+    rng = np.random.default_rng(1)
+    v = rng.normal(size=m.S)
+    mass = rng.random((m.S, m.A))
+    assert kernels.enabled(mdp.prob)
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    got = as_numpy(mdp.expected_next(torch.tensor(v, dtype=dtype)))
+    np.testing.assert_allclose(got, m.P @ v, rtol=tol, atol=tol)
+    got = as_numpy(mdp.push(torch.tensor(mass, dtype=dtype)))
+    np.testing.assert_allclose(got, np.einsum("sa,sat->t", mass, m.P), rtol=tol, atol=tol)
+
+
+@pytest.mark.parametrize("temperature", [1.0, 0.05])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_soft_sweep_equals_the_bellman_formula(temperature, dtype):
+    m, mdp = _mdp(2, dtype)
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=m.S) * ~m.terminal
+    new, delta, size = kernels.soft_sweep(
+        mdp,
+        torch.tensor(m.r, dtype=dtype),
+        torch.tensor(v, dtype=dtype),
+        temperature,
+    )
+    q = np.where(m.allowed, m.r + m.gamma * m.P @ v, -np.inf)
+    best = q.max(1)
+    expected = best + temperature * np.log(np.exp((q - best[:, None]) / temperature).sum(1))
+    expected[m.terminal] = 0
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    np.testing.assert_allclose(as_numpy(new), expected, rtol=tol, atol=tol)
+    assert delta == pytest.approx(np.abs(expected - v).max(), rel=tol, abs=tol)
+    assert size == pytest.approx(np.abs(expected).max(), rel=tol, abs=tol)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_occupancy_operator_equals_the_transposed_policy_matrix(dtype):
+    m, mdp = _mdp(4, dtype)
+    rng = np.random.default_rng(5)
+    pi = rng.random((m.S, m.A)) * m.allowed * ~m.terminal[:, None]
+    pi[~m.terminal] /= pi[~m.terminal].sum(1, keepdims=True)
+    b, u = rng.random(m.S), rng.random(m.S)
+    op = kernels.OccupancyOperator(mdp, torch.tensor(pi, dtype=dtype))
+    assert op.fast
+    new, delta, size = op(torch.tensor(b, dtype=dtype), torch.tensor(u, dtype=dtype))
+    p_pi = np.einsum("sa,sat->st", pi, m.P)
+    expected = np.where(m.terminal, 0.0, b + m.gamma * p_pi.T @ u)
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    np.testing.assert_allclose(as_numpy(new), expected, rtol=tol, atol=tol)
+    assert delta == pytest.approx(np.abs(expected - u).sum(), rel=tol)
+    assert size == pytest.approx(np.abs(expected).sum(), rel=tol)
+
+
+@pytest.mark.parametrize(
+    "world",
+    [
+        lambda: random_mdp(3000, 4, 5, features="gaussian").mdp,
+        lambda: gridworld(40, slip=0.2, discount=0.95, macro_cells=4).mdp,
+    ],
+    ids=["random", "gridworld"],
+)
+def test_planning_and_gradient_equal_the_torch_reference(world, reference):
+    mdp = world()
+    gen = torch.Generator().manual_seed(0)
+    reward = torch.randn(mdp.n_states, mdp.n_actions, generator=gen, dtype=mdp.dtype)
+
+    def plan():
+        r = reward.clone().requires_grad_()
+        res = soft_value_iteration(mdp, r, tol=1e-11)
+        (mdp.initial @ res.values).backward()
+        return res, r.grad
+
+    fast, fast_grad = plan()
+    with reference:
+        assert not kernels.enabled(mdp.prob)
+        slow, slow_grad = plan()
+    assert fast.n_iters == slow.n_iters
+    torch.testing.assert_close(fast.values, slow.values, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(fast_grad, slow_grad, rtol=1e-9, atol=1e-12)
+
+
+def test_kernels_step_aside_for_autograd():
+    mdp = random_mdp(50, 3, 3, features="gaussian").mdp
+    v = torch.zeros(mdp.n_states, dtype=torch.float64, requires_grad=True)
+    assert not kernels.enabled(v)
+    (mdp.expected_next(v).sum()).backward()  # the reference path, differentiable
+    torch.testing.assert_close(v.grad, mdp.push(torch.ones(50, 3, dtype=torch.float64)))
+    with torch.no_grad():
+        assert kernels.enabled(v)
+
+
+def test_warm_adjoint_gives_the_same_gradient_in_fewer_sweeps():
+    mdp = gridworld(30, slip=0.2, discount=0.95, macro_cells=3).mdp
+    gen = torch.Generator().manual_seed(1)
+    base = torch.randn(mdp.n_states, generator=gen, dtype=torch.float64)
+    planner = SoftValueIteration(mdp, tol=1e-12)
+
+    def gradient(module, reward):
+        r = reward.clone().requires_grad_()
+        (mdp.initial @ module(r).values).backward()
+        return r.grad
+
+    gradient(planner, base)
+    cold_sweeps = planner.last_adjoint_iters
+    nearby = base + 1e-3 * torch.randn(mdp.n_states, generator=gen, dtype=torch.float64)
+    warm = gradient(planner, nearby)
+    assert planner.last_adjoint_iters < 0.8 * cold_sweeps  # log(1e-3)/log(1e-12) of them left
+    cold = gradient(SoftValueIteration(mdp, tol=1e-12), nearby)
+    torch.testing.assert_close(warm, cold, rtol=1e-9, atol=1e-12)
+    planner.reset()
+    assert planner.warm_adjoint is None and planner.warm_values is None
+
+
+def test_macro_cell_features_partition_the_grid():
+    world = gridworld((6, 9), macro_cells=3)
+    f = world.features
+    assert f.shape == (54, 9)
+    assert torch.equal(f.sum(1), torch.ones(54, dtype=f.dtype))  # one block per cell
+    assert torch.equal(f.sum(0), torch.full((9,), 6.0, dtype=f.dtype))  # 2 × 3 cells each
+    rows, cols = world.coords[:, 0], world.coords[:, 1]
+    block = f.argmax(1)
+    assert torch.equal(block, (rows // 2) * 3 + cols // 3)
+    with pytest.raises(ValueError, match="macro_cells must lie in"):
+        gridworld(4, macro_cells=5)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_finite_horizon_kernels_equal_the_torch_reference(dtype, reference):
+    rng = np.random.default_rng(6)
+    m = random_dense_mdp(rng, 12, 3, gamma=0.95, branching=4, n_terminal=2, disallow=0.3)
+    mdp = to_tabular(m, horizon=7, dtype=dtype)
+    reward = torch.tensor(rng.normal(size=(12, 3)), dtype=dtype)
+    w = torch.tensor(rng.normal(size=(7, 12, 3)), dtype=dtype)
+
+    def run():
+        r = reward.clone().requires_grad_()
+        res = soft_value_iteration(mdp, r, temperature=0.7)
+        lp = torch.where(mdp.decides, res.log_policy, torch.zeros_like(res.log_policy))
+        loss = (mdp.initial @ res.values[0]) + (w * lp.exp()).sum()  # cotangents on V and Q
+        loss.backward()
+        return res, r.grad
+
+    fast, fast_grad = run()
+    with reference:
+        slow, slow_grad = run()
+    tol = dict(rtol=1e-12, atol=1e-12) if dtype == torch.float64 else dict(rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(fast.values, slow.values, **tol)
+    torch.testing.assert_close(fast.q_values, slow.q_values, **tol)
+    torch.testing.assert_close(fast_grad, slow_grad, **tol)
