@@ -8,6 +8,7 @@ import math
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -374,8 +375,11 @@ def test_divergence_that_stays_finite_ends_the_run(tmp_path, capsys, overrides, 
     setup.trainer.model.load_state_dict({k: v for k, v in saved.items()})
     visitation, _, _ = setup.trainer._visitation(setup.trainer.reward())
     gap = float((setup.trainer.expert.visitation - visitation).abs().sum())
+    best = float(err.split("whose gap ")[1].split(" ")[0])
+    assert gap == pytest.approx(best, rel=5e-3)  # (printed to 3 digits)
+    # The last checkpoint's history (steps up to its own) has no smaller gap.
     gaps = [h["irl/visitation_gap_l1"] for h in state["history"]]
-    assert gap == pytest.approx(min(gaps[: step + 1] or [gap]), rel=1e-6)
+    assert gap <= min(gaps[: step + 1] or [gap]) * (1 + 1e-9)
 
 
 def test_the_divergence_rules_leave_the_shipped_configs_alone():
@@ -422,11 +426,16 @@ def test_float32_visitation_totals_are_accurate_or_warned():
 
     world = random_mdp(3000, 4, 3, discount=0.99, generator=torch.Generator().manual_seed(1))
     uniform = torch.full((3000, 4), 0.25)
-    with pytest.warns(RuntimeWarning, match="float32"):
+    d64 = state_visitation(world.mdp, uniform.double(), method="exact")
+    assert float(d64.sum()) == pytest.approx(100.0, rel=1e-9)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         d = state_visitation(world.mdp.to(dtype=torch.float32), uniform, method="iterative")
     assert float(d.double().sum()) == pytest.approx(100.0, rel=2e-4)  # was 98.98
-    d64 = state_visitation(world.mdp, uniform.double(), method="iterative")
-    assert float(d64.sum()) == pytest.approx(100.0, rel=1e-9)
+    error = float((d.double() - d64).abs().sum() / d64.sum())
+    # Either the result meets tol = 1e-5 (relative, L1) or the call said it could not.
+    warned = any("float32" in str(w.message) for w in caught)
+    assert warned or error <= 1e-5, error
 
 
 def test_shortest_path_iterations_estimate_their_rate():

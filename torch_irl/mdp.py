@@ -15,6 +15,7 @@ from typing import Literal
 
 import torch
 
+from torch_irl import kernels
 from torch_irl.memory import check_memory
 
 __all__ = ["PROB_ATOL", "TabularMDP"]
@@ -281,7 +282,7 @@ class TabularMDP:
         Returns:
             (S, A) expected successor values.
         """
-        return (self.prob * values[self.next_state]).sum(-1)
+        return kernels.expected_next(self, values)
 
     def push(self, mass: torch.Tensor) -> torch.Tensor:
         """The transpose of :meth:`expected_next`: out(s') = Σ_{s,a} m(s, a) P(s' | s, a).
@@ -292,10 +293,7 @@ class TabularMDP:
         Returns:
             (S,) the weight arriving at each successor state.
         """
-        out = torch.zeros(self.n_states, dtype=mass.dtype, device=mass.device)
-        return out.index_add_(
-            0, self.next_state.reshape(-1), (mass[..., None] * self.prob).reshape(-1)
-        )
+        return kernels.push(self, mass)
 
     # -------------------------------------------------------------------- conversions
     @classmethod

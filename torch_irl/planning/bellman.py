@@ -113,8 +113,12 @@ class Stopping:
 
     def done(self, new: torch.Tensor, old: torch.Tensor) -> bool:
         """Whether to stop after the step ``old`` → ``new`` (``converged`` says why)."""
-        delta = self._size(new - old)
-        scale = max(1.0, self._size(new))
+        return self.observe(self._size(new - old), self._size(new))
+
+    def observe(self, delta: float, size: float) -> bool:
+        """:meth:`done` from the norms of the step, ‖new − old‖, and of the iterate, ‖new‖
+        (for kernels that compute them in the same pass)."""
+        scale = max(1.0, size)
         self._deltas = [*self._deltas[-3:], delta]
         if delta == 0:
             return self._set(True)

@@ -28,7 +28,9 @@ import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
+from torch_irl import kernels
 from torch_irl.mdp import TabularMDP
+from torch_irl.planning.anderson import fixed_point
 from torch_irl.planning.bellman import (
     PlanningResult,
     Stopping,
@@ -51,17 +53,16 @@ def _iterate(
     tol: float,
     max_iters: int,
     values: torch.Tensor,
+    accelerate: bool,
 ) -> tuple[torch.Tensor, torch.Tensor, int, bool]:
     """Sweep soft backups from ``values`` to the fixed point; (V, Q, sweeps, converged)."""
-    v = values
     rule = Stopping(mdp, tol, what="soft value iteration")
-    n = 0
-    for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
-        v_new = soft_values(mdp, q_backup(mdp, reward, v), temperature)
-        stop = rule.done(v_new.detach(), v.detach())
-        v = v_new
-        if stop:
-            break
+    sweep_reward = reward.contiguous()  # (an (S,) reward arrives as a broadcast view)
+
+    def sweep(x: torch.Tensor, out: torch.Tensor) -> tuple[torch.Tensor, float, float]:
+        return kernels.soft_sweep(mdp, sweep_reward, x, temperature, out)
+
+    v, n = fixed_point(sweep, values, rule, max_iters, accelerate=accelerate)
     converged = rule.converged
     q = q_backup(mdp, reward, v)
     v = soft_values(mdp, q, temperature)
@@ -73,6 +74,9 @@ def _backward_induction(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Finite horizon: V_H = 0, Q_t = r + γ P V_{t+1}, V_t = softmax_τ Q_t; ((H,S), (H,S,A))."""
     assert mdp.horizon is not None  # callers check
+    fused = kernels.backward_induction(mdp, reward, temperature)
+    if fused is not None:
+        return fused
     v = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
     vs, qs = [], []
     for _ in range(mdp.horizon):
@@ -84,7 +88,7 @@ def _backward_induction(
 
 
 def _policy(mdp: TabularMDP, q: torch.Tensor, temperature: float) -> torch.Tensor:
-    pi = torch.softmax(q / temperature, dim=-1)
+    pi = kernels.log_softmax(q, temperature).exp()
     return torch.where(mdp.decides, pi, torch.zeros_like(pi))
 
 
@@ -106,10 +110,12 @@ class _SoftFixedPoint(torch.autograd.Function):
         max_iters: int,
         values: torch.Tensor,
         info: dict[str, Any],
+        accelerate: bool,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        v, q, n, converged = _iterate(mdp, reward, temperature, tol, max_iters, values)
+        v, q, n, converged = _iterate(mdp, reward, temperature, tol, max_iters, values, accelerate)
         info.update(n_iters=n, converged=converged)
         ctx.mdp, ctx.temperature, ctx.tol, ctx.max_iters = mdp, temperature, tol, max_iters
+        ctx.info, ctx.accelerate = info, accelerate
         ctx.save_for_backward(q)
         return v, q
 
@@ -120,16 +126,27 @@ class _SoftFixedPoint(torch.autograd.Function):
         mdp: TabularMDP = ctx.mdp
         pi = _policy(mdp, q, ctx.temperature)
         grad_q = _action_cotangent(mdp, grad_q)
+        # info["warm_adjoint"] is a warm start for the adjoint solve (SoftValueIteration's);
+        # the solution goes to info["adjoint"], so that a second backward pass through the
+        # same graph starts from the same point and gives the same result.
         u, n, converged = discounted_occupancy(
-            mdp, pi, grad_v, grad_q, tol=ctx.tol, max_iters=ctx.max_iters
+            mdp,
+            pi,
+            grad_v,
+            grad_q,
+            tol=ctx.tol,
+            max_iters=ctx.max_iters,
+            initial=ctx.info.get("warm_adjoint"),
+            accelerate=ctx.accelerate,
         )
+        ctx.info.update(adjoint=u, adjoint_iters=n)
         if not converged and n == ctx.max_iters:  # (stalled at rounding: warned already)
             warnings.warn(
                 f"soft value iteration: the adjoint solve did not converge in {n} sweeps",
                 RuntimeWarning,
                 stacklevel=2,
             )
-        return grad_q + pi * u[:, None], None, None, None, None, None, None
+        return grad_q + pi * u[:, None], None, None, None, None, None, None, None
 
 
 class _SoftBackwardInduction(torch.autograd.Function):
@@ -163,6 +180,8 @@ def soft_value_iteration(
     max_iters: int = 10_000,
     values: torch.Tensor | None = None,
     gradient: Gradient = "implicit",
+    accelerate: bool = True,
+    info: dict[str, Any] | None = None,
 ) -> PlanningResult:
     """Soft (maximum causal entropy) values and the Boltzmann policy, differentiable in r.
 
@@ -181,6 +200,14 @@ def soft_value_iteration(
         values: optional (S,) warm start (detached), e.g. the previous step's values.
         gradient: ``"implicit"`` (custom backward pass, constant memory) or ``"unrolled"``
             (autograd through every sweep).
+        accelerate: with a discount γ < 1, mix the sweeps by Anderson acceleration (forward
+            and adjoint solves; ``torch_irl.planning.anderson``): the same stopping rule on
+            the plain step, in a fraction of the sweeps. Plain sweeps for γ = 1 and for
+            ``gradient="unrolled"``.
+        info: optional dict for the implicit backward pass of an infinite horizon: an (S,)
+            tensor under ``"warm_adjoint"`` starts the adjoint solve from it (a warm start;
+            the solution is the same), and the backward pass stores its solution under
+            ``"adjoint"`` and its number of sweeps under ``"adjoint_iters"``.
 
     Returns:
         A :class:`PlanningResult` with ``values``, ``q_values``, ``log_policy``, ``policy``.
@@ -207,12 +234,15 @@ def soft_value_iteration(
     else:
         init = initial_values(mdp, values)
         if gradient == "implicit":
-            info: dict[str, Any] = {}
-            v, q = _SoftFixedPoint.apply(r, mdp, temperature, tol, max_iters, init, info)
+            info = {} if info is None else info
+            if info.get("warm_adjoint") is not None:
+                info["warm_adjoint"] = initial_values(mdp, info["warm_adjoint"])
+            fast = accelerate and mdp.discount < 1
+            v, q = _SoftFixedPoint.apply(r, mdp, temperature, tol, max_iters, init, info, fast)
             n, converged = info["n_iters"], info["converged"]
         else:
-            v, q, n, converged = _iterate(mdp, r, temperature, tol, max_iters, init)
-    log_policy = torch.log_softmax(q / temperature, dim=-1)
+            v, q, n, converged = _iterate(mdp, r, temperature, tol, max_iters, init, False)
+    log_policy = kernels.log_softmax(q, temperature)
     return PlanningResult(
         values=v,
         q_values=q,
@@ -233,12 +263,16 @@ class SoftValueIteration(nn.Module):
 
     Args:
         mdp: the MDP.
-        temperature, tol, max_iters, gradient: as :func:`soft_value_iteration`.
+        temperature, tol, max_iters, gradient, accelerate: as :func:`soft_value_iteration`.
         warm_start: start each call from the last call's values.
 
     Attributes:
         warm_values: the (S,) values the next call starts from (None: zeros); part of a
             trainer's checkpoint, so that a resumed run plans exactly as an uninterrupted one.
+        warm_adjoint: the (S,) solution of the last backward pass's adjoint solve, which the
+            next backward pass starts from (None: its source); checkpointed likewise.
+        last_adjoint_iters: sweeps of the last backward pass's adjoint solve (None before
+            one ran).
     """
 
     def __init__(
@@ -250,6 +284,7 @@ class SoftValueIteration(nn.Module):
         max_iters: int = 10_000,
         gradient: Gradient = "implicit",
         warm_start: bool = True,
+        accelerate: bool = True,
     ) -> None:
         super().__init__()
         self.mdp = mdp
@@ -258,13 +293,37 @@ class SoftValueIteration(nn.Module):
         self.max_iters = max_iters
         self.gradient: Gradient = gradient
         self.warm_start = warm_start
+        self.accelerate = accelerate
         self.warm_values: torch.Tensor | None = None
+        # Shared with the backward pass of the last call, which writes its adjoint there.
+        self._backward: dict[str, Any] = {}
+
+    @property
+    def warm_adjoint(self) -> torch.Tensor | None:
+        # The last backward pass's solution, or (none ran since) the start it was given.
+        u: torch.Tensor | None = self._backward.get("adjoint", self._backward.get("warm_adjoint"))
+        return u
+
+    @warm_adjoint.setter
+    def warm_adjoint(self, u: torch.Tensor | None) -> None:
+        self._backward = {} if u is None else {"warm_adjoint": u}
+
+    @property
+    def last_adjoint_iters(self) -> int | None:
+        n: int | None = self._backward.get("adjoint_iters")
+        return n
 
     def reset(self) -> None:
-        """Forget the warm start."""
+        """Forget the warm starts."""
         self.warm_values = None
+        self._backward = {}
 
     def forward(self, reward: torch.Tensor) -> PlanningResult:
+        warm = self.warm_start and self.mdp.horizon is None
+        # A new dict per call: a backward pass of an earlier graph cannot overwrite it.
+        start = self.warm_adjoint
+        info = {"warm_adjoint": start} if warm and start is not None else {}
+        self._backward = info
         result = soft_value_iteration(
             self.mdp,
             reward,
@@ -273,8 +332,10 @@ class SoftValueIteration(nn.Module):
             max_iters=self.max_iters,
             values=self.warm_values if self.warm_start else None,
             gradient=self.gradient,
+            accelerate=self.accelerate,
+            info=info,
         )
-        if self.warm_start and self.mdp.horizon is None:
+        if warm:
             self.warm_values = result.values.detach()
         return result
 
@@ -283,6 +344,8 @@ class SoftValueIteration(nn.Module):
         self.mdp = self.mdp._map(fn)
         if self.warm_values is not None:
             self.warm_values = fn(self.warm_values)
+        if self.warm_adjoint is not None:
+            self.warm_adjoint = fn(self.warm_adjoint)
         return self
 
     def extra_repr(self) -> str:

@@ -16,7 +16,10 @@ from typing import Literal
 
 import torch
 
+from torch_irl import kernels
+from torch_irl.kernels import OccupancyOperator
 from torch_irl.mdp import TabularMDP
+from torch_irl.planning.anderson import fixed_point
 from torch_irl.planning.bellman import Stopping, default_tol, policy_matrix, use_exact
 
 __all__ = ["discounted_occupancy", "finite_occupancy", "state_visitation"]
@@ -34,6 +37,8 @@ def discounted_occupancy(
     *,
     tol: float,
     max_iters: int,
+    initial: torch.Tensor | None = None,
+    accelerate: bool = True,
 ) -> tuple[torch.Tensor, int, bool]:
     """Solve u = b + γ P_πᵀ u iteratively, with b = state_source + γ Pᵀ action_source.
 
@@ -47,6 +52,10 @@ def discounted_occupancy(
         action_source: optional (S, A) mass injected at the state-action pairs.
         tol: the relative accuracy (:class:`~torch_irl.planning.bellman.Stopping`, L1 norm).
         max_iters: most sweeps.
+        initial: optional (S,) first iterate (a warm start, e.g. the last solve's u);
+            default b.
+        accelerate: Anderson acceleration when γ < 1
+            (:func:`~torch_irl.planning.anderson.fixed_point`).
 
     Returns:
         (u (S,), sweeps, converged); the state-action occupancy is π·u (+ action_source).
@@ -55,15 +64,14 @@ def discounted_occupancy(
     if action_source is not None:
         b = b + mdp.discount * mdp.push(action_source)
     b = _live(mdp, b)
-    u = b
+    u = b if initial is None else _live(mdp, initial.to(b.dtype))
+    operator = OccupancyOperator(mdp, policy)
     rule = Stopping(mdp, tol, norm="l1", what="the occupancy solve")
-    n = 0
-    for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
-        u_new = b + mdp.discount * _live(mdp, mdp.push(policy * u[:, None]))
-        stop = rule.done(u_new, u)
-        u = u_new
-        if stop:
-            break
+
+    def step(x: torch.Tensor, out: torch.Tensor) -> tuple[torch.Tensor, float, float]:
+        return operator(b, x, out)
+
+    u, n = fixed_point(step, u, rule, max_iters, accelerate=accelerate and mdp.discount < 1)
     return u, n, rule.converged
 
 
@@ -88,6 +96,9 @@ def finite_occupancy(
         (Σ_t u_t (S,), Σ_t (π_t u_t + c_t) (S, A)).
     """
     assert mdp.horizon is not None  # callers check
+    fused = kernels.finite_occupancy(mdp, policy, state_source, action_source)
+    if fused is not None:
+        return fused
     carry = torch.zeros(mdp.n_states, dtype=state_source.dtype, device=state_source.device)
     states = torch.zeros_like(carry)
     pairs = torch.zeros(mdp.n_states, mdp.n_actions, dtype=carry.dtype, device=carry.device)

@@ -339,6 +339,9 @@ class MaxEntIRL:
             visitation = state_visitation(self.mdp, res.policy, state_action=r.ndim == 2)
             start_value = self.mdp.initial @ (res.values[0] if res.values.ndim == 2 else res.values)
         info = {"planner/n_iters": float(res.n_iters), "planner/converged": float(res.converged)}
+        adjoint_iters = self.planner.last_adjoint_iters if cfg.planner == "soft" else None
+        if adjoint_iters is not None:
+            info["planner/adjoint_iters"] = float(adjoint_iters)
         objective = float((r.detach() * mu).sum() - start_value.detach())
         return visitation.detach(), objective, info
 
@@ -529,6 +532,7 @@ class MaxEntIRL:
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "planner_values": self.planner.warm_values,
+            "planner_adjoint": self.planner.warm_adjoint,
             "history": list(self.history),
             "best": dict(self._best),
             "above": self._above,
@@ -542,6 +546,8 @@ class MaxEntIRL:
         self.optimizer.load_state_dict(state["optimizer"])
         values = state["planner_values"]
         self.planner.warm_values = None if values is None else values.to(self.mdp.device)
+        adjoint = state.get("planner_adjoint")  # (absent from checkpoints of 0.1.0)
+        self.planner.warm_adjoint = None if adjoint is None else adjoint.to(self.mdp.device)
         self.history = list(state["history"])
         self._best = dict(state["best"])
         self._above = int(state["above"])

@@ -1,0 +1,668 @@
+"""Fused CPU kernels for the sweeps over a sparse transition table.
+
+A Bellman backup or a visitation step reads each (state, action, successor) entry of the
+table once; written as torch ops it also writes and re-reads an (S, A, K) temporary, and the
+scatter of a visitation step serialises on atomic adds. On CPU these kernels, compiled by
+Numba and parallel over rows, do the same arithmetic in one pass with int32 indices and no
+temporaries:
+
+- :func:`expected_next`: E[v(s') | s, a] (a gather along the rows);
+- :func:`push`: its transpose, through a transposed (CSR) copy of the table, so that each
+  successor state sums its incoming entries (a gather too, no atomics);
+- :func:`soft_sweep`: one soft Bellman backup V ← τ log Σ_a exp((r + γ P V)/τ) fused with
+  the two norms of the stopping rule;
+- :class:`OccupancyOperator`: u ← b + γ P_πᵀ u for a fixed policy, the weights π·P formed
+  once per solve, again with the norms;
+- :func:`backward_induction` and :func:`finite_occupancy`: a finite horizon's H soft
+  backups and its H-step forward recursion, each in one call.
+
+Each function falls back to the plain torch expression (the reference, differentiable by
+autograd) when the tensors are not on the CPU, when autograd must see the operation, when
+Numba is missing, or when ``TORCH_IRL_KERNELS=torch`` is set in the environment. The
+arrays are read through zero-copy NumPy views; the transposed table is built once per MDP
+and cached on it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+if TYPE_CHECKING:
+    from torch_irl.mdp import TabularMDP
+
+numba: Any
+try:  # pragma: no cover - exercised by whichever branch the environment has
+    import numba
+    from numba import prange
+except ImportError:  # pragma: no cover
+    numba = None
+
+__all__ = [
+    "OccupancyOperator",
+    "backward_induction",
+    "enabled",
+    "expected_next",
+    "finite_occupancy",
+    "log_softmax",
+    "push",
+    "soft_sweep",
+]
+
+
+def _chunk(n_states: int) -> int:
+    """States per parallel chunk: up to 4096 (amortising the scheduling), and small enough
+    that a few thousand states still make 32 chunks to share among the threads."""
+    return int(min(4096, max(64, 2 ** int(math.log2(max(1, n_states // 32))))))
+
+
+def enabled(*tensors: torch.Tensor) -> bool:
+    """Whether the compiled kernels serve these tensors (CPU, no autograd needed)."""
+    if numba is None or os.environ.get("TORCH_IRL_KERNELS", "numba") == "torch":
+        return False
+    if any(t.device.type != "cpu" for t in tensors):
+        return False
+    return not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+
+
+def _threads() -> None:
+    # Follow torch's thread count, so that one setting (torch.set_num_threads) governs both.
+    assert numba is not None
+    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+
+
+def _np(t: torch.Tensor) -> np.ndarray:
+    return t.detach().contiguous().numpy()
+
+
+# ----------------------------------------------------------------------------- kernels
+if numba is not None:
+    # Reassociation and contraction only: no assumption of finite values (−inf marks
+    # disallowed actions in the reference), no approximate functions.
+    _jit = numba.njit(
+        parallel=True, cache=True, nogil=True, fastmath={"reassoc", "contract", "afn"}
+    )
+
+    @_jit
+    def _expected_next(chunk: Any, ns: Any, p: Any, v: Any, out: Any) -> None:  # pragma: no cover
+        n, k_max = ns.shape  # rows are (s, a) pairs
+        for c in prange((n + chunk - 1) // chunk):
+            for i in range(c * chunk, min(n, (c + 1) * chunk)):
+                acc = 0.0
+                for k in range(k_max):
+                    acc += p[i, k] * v[ns[i, k]]
+                out[i] = acc
+
+    @_jit
+    def _push(
+        chunk: Any, indptr: Any, src: Any, pt: Any, mass: Any, out: Any
+    ) -> None:  # pragma: no cover
+        n = out.shape[0]
+        for c in prange((n + chunk - 1) // chunk):
+            for t in range(c * chunk, min(n, (c + 1) * chunk)):
+                acc = 0.0
+                for j in range(indptr[t], indptr[t + 1]):
+                    acc += pt[j] * mass[src[j]]
+                out[t] = acc
+
+    @_jit
+    def _soft_sweep(
+        chunk: Any,
+        ns: Any,
+        p: Any,
+        r: Any,
+        v: Any,
+        gamma: Any,
+        tau: Any,
+        inv_tau: Any,
+        zero: Any,
+        term_ptr: Any,
+        term_idx: Any,
+        out: Any,
+    ) -> tuple[float, float]:  # pragma: no cover
+        # r is −inf on disallowed actions (exp gives 0 there); gamma, tau, inv_tau = 1/tau
+        # and zero carry the dtype of v, so that float32 tables are summed in float32.
+        n_states, n_actions, k_max = ns.shape
+        n_chunks = (n_states + chunk - 1) // chunk
+        deltas = np.zeros(n_chunks)
+        sizes = np.zeros(n_chunks)
+        for c in prange(n_chunks):
+            lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
+            q = np.empty(n_actions, v.dtype)
+            for s in range(lo, hi):
+                for a in range(n_actions):
+                    acc = zero
+                    for k in range(k_max):
+                        acc += p[s, a, k] * v[ns[s, a, k]]
+                    q[a] = r[s, a] + gamma * acc
+                best = q[0]
+                for a in range(1, n_actions):
+                    best = max(best, q[a])
+                total = zero
+                for a in range(n_actions):
+                    total += np.exp((q[a] - best) * inv_tau)
+                out[s] = best + tau * np.log(total)
+            for i in range(term_ptr[c], term_ptr[c + 1]):
+                out[term_idx[i]] = zero
+            delta = 0.0
+            size = 0.0
+            for s in range(lo, hi):
+                delta = max(delta, abs(out[s] - v[s]))
+                size = max(size, abs(out[s]))
+            deltas[c] = delta
+            sizes[c] = size
+        return deltas.max(), sizes.max()
+
+    @_jit
+    def _pair_weights(
+        chunk: Any, src: Any, pt: Any, policy: Any, out: Any
+    ) -> None:  # pragma: no cover
+        n = src.shape[0]
+        for c in prange((n + chunk - 1) // chunk):
+            for j in range(c * chunk, min(n, (c + 1) * chunk)):
+                out[j] = pt[j] * policy[src[j]]
+
+    @_jit
+    def _occupancy_sweep(
+        chunk: Any,
+        indptr: Any,
+        src_state: Any,
+        weight: Any,
+        b: Any,
+        u: Any,
+        gamma: Any,
+        zero: Any,
+        term_ptr: Any,
+        term_idx: Any,
+        out: Any,
+    ) -> tuple[float, float]:  # pragma: no cover
+        n = out.shape[0]
+        n_chunks = (n + chunk - 1) // chunk
+        deltas = np.zeros(n_chunks)
+        sizes = np.zeros(n_chunks)
+        for c in prange(n_chunks):
+            lo, hi = c * chunk, min(n, (c + 1) * chunk)
+            for t in range(lo, hi):
+                acc = zero
+                for j in range(indptr[t], indptr[t + 1]):
+                    acc += weight[j] * u[src_state[j]]
+                out[t] = b[t] + gamma * acc
+            for i in range(term_ptr[c], term_ptr[c + 1]):
+                out[term_idx[i]] = zero
+            delta = 0.0
+            size = 0.0
+            for t in range(lo, hi):
+                delta += abs(out[t] - u[t])
+                size += abs(out[t])
+            deltas[c] = delta
+            sizes[c] = size
+        return deltas.sum(), sizes.sum()
+
+    @_jit
+    def _backward_induction(
+        chunk: Any,
+        ns: Any,
+        p: Any,
+        r: Any,
+        gamma: Any,
+        tau: Any,
+        inv_tau: Any,
+        zero: Any,
+        term_ptr: Any,
+        term_idx: Any,
+        values: Any,
+        q_out: Any,
+    ) -> None:  # pragma: no cover
+        # values (H, S), q_out (H, S, A); r is −inf on disallowed actions.
+        horizon, n_states, n_actions = q_out.shape
+        k_max = ns.shape[2]
+        n_chunks = (n_states + chunk - 1) // chunk
+        for t in range(horizon - 1, -1, -1):
+            for c in prange(n_chunks):
+                lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
+                for s in range(lo, hi):
+                    for a in range(n_actions):
+                        acc = zero
+                        if t + 1 < horizon:
+                            for k in range(k_max):
+                                acc += p[s, a, k] * values[t + 1, ns[s, a, k]]
+                        q_out[t, s, a] = r[s, a] + gamma * acc
+                    best = q_out[t, s, 0]
+                    for a in range(1, n_actions):
+                        best = max(best, q_out[t, s, a])
+                    total = zero
+                    for a in range(n_actions):
+                        total += np.exp((q_out[t, s, a] - best) * inv_tau)
+                    values[t, s] = best + tau * np.log(total)
+                for i in range(term_ptr[c], term_ptr[c + 1]):
+                    s = term_idx[i]
+                    values[t, s] = zero
+                    for a in range(n_actions):
+                        if r[s, a] > -np.inf:
+                            q_out[t, s, a] = zero
+
+    @_jit
+    def _finite_occupancy(
+        chunk: Any,
+        indptr: Any,
+        src: Any,
+        pt: Any,
+        policy: Any,
+        state_source: Any,
+        action_source: Any,
+        gamma: Any,
+        zero: Any,
+        terminal: Any,
+        states: Any,
+        pairs: Any,
+    ) -> None:  # pragma: no cover
+        # policy (H or 1, S, A); action_source (H or 0, S, A); states (S,), pairs (S, A).
+        horizon = state_source.shape[0]
+        n_states, n_actions = pairs.shape
+        n_chunks = (n_states + chunk - 1) // chunk
+        carry = np.zeros(n_states, states.dtype)
+        mass = np.zeros(n_states * n_actions, states.dtype)
+        for t in range(horizon):
+            tp = t if policy.shape[0] > 1 else 0
+            for c in prange(n_chunks):
+                for s in range(c * chunk, min(n_states, (c + 1) * chunk)):
+                    u = zero if terminal[s] else state_source[t, s] + carry[s]
+                    states[s] += u
+                    for a in range(n_actions):
+                        m = policy[tp, s, a] * u
+                        if action_source.shape[0] > 0:
+                            m += action_source[t, s, a]
+                        mass[s * n_actions + a] = m
+                        pairs[s, a] += m
+            if t + 1 < horizon:
+                for c in prange(n_chunks):
+                    for s in range(c * chunk, min(n_states, (c + 1) * chunk)):
+                        acc = zero
+                        for j in range(indptr[s], indptr[s + 1]):
+                            acc += pt[j] * mass[src[j]]
+                        carry[s] = gamma * acc
+
+    @_jit
+    def _log_softmax_rows(chunk: Any, x: Any, inv_tau: Any, zero: Any, out: Any) -> None:
+        # out[i] = (x[i] − max x[i])/τ − log Σ exp((x[i] − max x[i])/τ); rows of −inf stay.
+        n, width = x.shape
+        for c in prange((n + chunk - 1) // chunk):
+            for i in range(c * chunk, min(n, (c + 1) * chunk)):
+                best = x[i, 0]
+                for a in range(1, width):
+                    best = max(best, x[i, a])
+                total = zero
+                for a in range(width):
+                    total += np.exp((x[i, a] - best) * inv_tau)
+                log_total = np.log(total)
+                for a in range(width):
+                    out[i, a] = (x[i, a] - best) * inv_tau - log_total
+
+    @_jit
+    def _log_softmax_grad(chunk: Any, y: Any, g: Any, inv_tau: Any, zero: Any, out: Any) -> None:
+        # d/dx of y = log_softmax(x/τ): (g − softmax · Σ g)/τ, with zero where y = −inf.
+        n, width = y.shape
+        for c in prange((n + chunk - 1) // chunk):
+            for i in range(c * chunk, min(n, (c + 1) * chunk)):
+                total = zero
+                for a in range(width):
+                    total += g[i, a]
+                for a in range(width):
+                    out[i, a] = (g[i, a] - np.exp(y[i, a]) * total) * inv_tau
+
+
+# ------------------------------------------------------------------ the cached layout
+@dataclass(frozen=True)
+class _Layout:
+    """The table in the kernels' layout: int32 rows and its transpose (CSR by successor)."""
+
+    next_state: np.ndarray  # (S, A, K) int32
+    prob: np.ndarray  # (S, A, K)
+    indptr: np.ndarray  # (S + 1,) int64: incoming entries of state t are indptr[t]:indptr[t+1]
+    src_pair: np.ndarray  # (nnz,) int32: s·A + a of each incoming entry
+    src_state: np.ndarray  # (nnz,) int32: s
+    prob_t: np.ndarray  # (nnz,) P(t | s, a)
+    chunk: int  # states per parallel chunk
+    term_ptr: np.ndarray  # (chunks + 1,) int64: terminal states of chunk c are
+    term_idx: np.ndarray  # term_idx[term_ptr[c]:term_ptr[c+1]] (int64, sorted)
+    terminal: np.ndarray  # (S,) bool
+    # The weights π·P of the transposed table for the operator whose token is in
+    # weight_owner[0] (allocated on first use).
+    weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    weight_owner: list[Any] = field(default_factory=lambda: [None])
+
+
+def _layout(mdp: TabularMDP) -> _Layout:
+    cached: _Layout | None = getattr(mdp, "_kernel_layout", None)
+    if cached is not None:
+        return cached
+    n_states, n_actions, _ = mdp.next_state.shape
+    next_state = mdp.next_state.to(torch.int32)
+    keep = (mdp.prob > 0).reshape(-1)
+    flat_next = mdp.next_state.reshape(-1)[keep]
+    pair = torch.arange(n_states * n_actions, dtype=torch.int32)
+    pair = pair[:, None].expand(-1, mdp.n_successors).reshape(-1)[keep]
+    order = torch.argsort(flat_next, stable=True)
+    counts = torch.bincount(flat_next, minlength=n_states)
+    indptr = torch.zeros(n_states + 1, dtype=torch.int64)
+    torch.cumsum(counts, 0, out=indptr[1:])
+    src_pair = pair[order].contiguous()
+    term_idx = mdp.terminal.nonzero().reshape(-1)
+    chunk = _chunk(n_states)
+    n_chunks = (n_states + chunk - 1) // chunk
+    bounds = torch.arange(n_chunks + 1, dtype=torch.int64) * chunk
+    term_ptr = torch.searchsorted(term_idx, bounds)
+    layout = _Layout(
+        next_state=_np(next_state),
+        prob=_np(mdp.prob),
+        indptr=_np(indptr),
+        src_pair=_np(src_pair),
+        src_state=_np(torch.div(src_pair, n_actions, rounding_mode="floor")),
+        prob_t=_np(mdp.prob.reshape(-1)[keep][order]),
+        chunk=chunk,
+        term_ptr=_np(term_ptr),
+        term_idx=_np(term_idx),
+        terminal=_np(mdp.terminal),
+        weight=np.zeros(0, dtype=_np(mdp.prob).dtype),
+    )
+    object.__setattr__(mdp, "_kernel_layout", layout)
+    return layout
+
+
+def _fits(mdp: TabularMDP) -> bool:
+    # int32 indices address up to 2³¹ − 1 pairs and entries.
+    return mdp.next_state.numel() < 2**31 and mdp.n_states * mdp.n_actions < 2**31
+
+
+def _scalar(dtype: torch.dtype) -> Any:
+    """The NumPy scalar type of a float dtype (kernel arguments must match the arrays')."""
+    return np.float32 if dtype == torch.float32 else np.float64
+
+
+# ------------------------------------------------------------------------- the API
+def expected_next(mdp: TabularMDP, values: torch.Tensor) -> torch.Tensor:
+    """(S, A) E[v(s') | s, a] = Σ_k P(k | s, a) v(next_state[s, a, k])."""
+    if not (enabled(values, mdp.prob) and _fits(mdp)):
+        return (mdp.prob * values[mdp.next_state]).sum(-1)
+    layout = _layout(mdp)
+    out = torch.empty(mdp.n_states, mdp.n_actions, dtype=values.dtype)
+    n = mdp.n_states * mdp.n_actions
+    _threads()
+    _expected_next(
+        layout.chunk,
+        layout.next_state.reshape(n, -1),
+        layout.prob.reshape(n, -1),
+        _np(values.to(mdp.dtype)),
+        out.numpy().reshape(n),
+    )
+    return out
+
+
+def push(mdp: TabularMDP, mass: torch.Tensor) -> torch.Tensor:
+    """(S,) out(s') = Σ_{s,a} m(s, a) P(s' | s, a), the transpose of :func:`expected_next`."""
+    if not (enabled(mass, mdp.prob) and _fits(mdp)) or mass.dtype != mdp.dtype:
+        out = torch.zeros(mdp.n_states, dtype=mass.dtype, device=mass.device)
+        return out.index_add_(
+            0, mdp.next_state.reshape(-1), (mass[..., None] * mdp.prob).reshape(-1)
+        )
+    layout = _layout(mdp)
+    out = torch.empty(mdp.n_states, dtype=mass.dtype)
+    _threads()
+    _push(
+        layout.chunk,
+        layout.indptr,
+        layout.src_pair,
+        layout.prob_t,
+        _np(mass).reshape(-1),
+        out.numpy(),
+    )
+    return out
+
+
+def soft_sweep(
+    mdp: TabularMDP,
+    reward: torch.Tensor,
+    values: torch.Tensor,
+    temperature: float,
+    out: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, float, float]:
+    """One soft Bellman backup and the max norms of the stopping rule.
+
+    Args:
+        mdp: the MDP.
+        reward: (S, A) reward.
+        values: (S,) current values (0 on terminal states).
+        temperature: τ > 0.
+        out: optional (S,) buffer for V' (not ``values``), used by the kernels (reusing a
+            buffer spares the page faults of a fresh allocation on every sweep).
+
+    Returns:
+        (V', max|V' − V|, max|V'|), V' = τ log Σ_a exp((r + γ E[V(s')])/τ), 0 on terminal
+        states; V' is differentiable when the torch reference is used.
+    """
+    if not (enabled(reward, values, mdp.prob) and _fits(mdp)):
+        # The reference: the backup as plain torch ops (see torch_irl.planning.bellman).
+        from torch_irl.planning.bellman import q_backup, soft_values
+
+        new = soft_values(mdp, q_backup(mdp, reward, values), temperature)
+        d = new.detach()
+        return new, float((d - values.detach()).abs().max()), float(d.abs().max())
+    layout = _layout(mdp)
+    if mdp.has_disallowed:
+        reward = reward.masked_fill(~mdp.allowed, float("-inf"))
+    if out is None:
+        out = torch.empty(mdp.n_states, dtype=mdp.dtype)
+    scalar = _scalar(mdp.dtype)
+    _threads()
+    delta, size = _soft_sweep(
+        layout.chunk,
+        layout.next_state,
+        layout.prob,
+        _np(reward),
+        _np(values),
+        scalar(mdp.discount),
+        scalar(temperature),
+        scalar(1 / temperature),
+        scalar(0),
+        layout.term_ptr,
+        layout.term_idx,
+        out.numpy(),
+    )
+    return out, float(delta), float(size)
+
+
+def backward_induction(
+    mdp: TabularMDP, reward: torch.Tensor, temperature: float
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """Finite horizon: V_t, Q_t for t = H−1..0 from V_H = 0 ((H, S), (H, S, A)), as
+    ``torch_irl.planning.soft`` defines them; None where the kernels do not apply."""
+    if not (enabled(reward, mdp.prob) and _fits(mdp)) or mdp.horizon is None:
+        return None
+    layout = _layout(mdp)
+    r = reward.detach()
+    if mdp.has_disallowed:
+        r = r.masked_fill(~mdp.allowed, float("-inf"))
+    values = torch.empty(mdp.horizon, mdp.n_states, dtype=mdp.dtype)
+    q = torch.empty(mdp.horizon, mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
+    scalar = _scalar(mdp.dtype)
+    _threads()
+    _backward_induction(
+        layout.chunk,
+        layout.next_state,
+        layout.prob,
+        _np(r),
+        scalar(mdp.discount),
+        scalar(temperature),
+        scalar(1 / temperature),
+        scalar(0),
+        layout.term_ptr,
+        layout.term_idx,
+        values.numpy(),
+        q.numpy(),
+    )
+    return values, q
+
+
+def finite_occupancy(
+    mdp: TabularMDP,
+    policy: torch.Tensor,
+    state_source: torch.Tensor,
+    action_source: torch.Tensor | None,
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The finite-horizon forward recursion of ``torch_irl.planning.visitation`` in one
+    call: (Σ_t u_t, Σ_t (π_t u_t + c_t)); None where the kernels do not apply."""
+    tensors = [policy, state_source, mdp.prob] + ([] if action_source is None else [action_source])
+    if not (enabled(*tensors) and _fits(mdp)) or any(t.dtype != mdp.dtype for t in tensors):
+        return None
+    layout = _layout(mdp)
+    pi = policy if policy.ndim == 3 else policy[None]
+    c = (
+        np.zeros((0, mdp.n_states, mdp.n_actions), dtype=layout.prob.dtype)
+        if action_source is None
+        else _np(action_source)
+    )
+    states = torch.zeros(mdp.n_states, dtype=mdp.dtype)
+    pairs = torch.zeros(mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
+    scalar = _scalar(mdp.dtype)
+    _threads()
+    _finite_occupancy(
+        layout.chunk,
+        layout.indptr,
+        layout.src_pair,
+        layout.prob_t,
+        _np(pi),
+        _np(state_source),
+        c,
+        scalar(mdp.discount),
+        scalar(0),
+        layout.terminal,
+        states.numpy(),
+        pairs.numpy(),
+    )
+    return states, pairs
+
+
+class _LogSoftmax(torch.autograd.Function):
+    """log softmax(x/τ) over the last axis, with its backward pass, as row kernels."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor, temperature: float) -> torch.Tensor:
+        rows = x.detach().reshape(-1, x.shape[-1]).contiguous()
+        out = torch.empty_like(rows)
+        scalar = _scalar(x.dtype)
+        _threads()
+        _log_softmax_rows(
+            _chunk(len(rows)), rows.numpy(), scalar(1 / temperature), scalar(0), out.numpy()
+        )
+        out = out.reshape(x.shape)
+        ctx.temperature = temperature
+        ctx.save_for_backward(out)
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        (y,) = ctx.saved_tensors
+        rows = y.reshape(-1, y.shape[-1])
+        g = grad.reshape(rows.shape).contiguous()
+        out = torch.empty_like(rows)
+        scalar = _scalar(y.dtype)
+        _threads()
+        _log_softmax_grad(
+            _chunk(len(rows)),
+            rows.numpy(),
+            g.numpy(),
+            scalar(1 / ctx.temperature),
+            scalar(0),
+            out.numpy(),
+        )
+        return out.reshape(y.shape), None
+
+
+def log_softmax(x: torch.Tensor, temperature: float) -> torch.Tensor:
+    """log softmax(x/τ) over the last axis (differentiable), as ``torch.log_softmax``;
+    rows kernels on the CPU, where torch's reduction over a small last axis is slow."""
+    if (
+        numba is None
+        or os.environ.get("TORCH_IRL_KERNELS", "numba") == "torch"
+        or x.device.type != "cpu"
+        or x.dtype not in (torch.float32, torch.float64)
+        or x.shape[-1] > 64
+    ):
+        return torch.log_softmax(x / temperature, dim=-1)
+    out: torch.Tensor = _LogSoftmax.apply(x, temperature)
+    return out
+
+
+class OccupancyOperator:
+    """u ↦ b + γ P_πᵀ u for one policy (0 on terminal states), with the L1 norms of a step.
+
+    The weights π(a|s)·P(t|s, a) of the transposed table are formed once per policy, in a
+    buffer that the MDP keeps for the last operator built (an older operator used again
+    recomputes them): one (S·A·K) buffer per MDP however many solves run.
+
+    Args:
+        mdp: the MDP.
+        policy: (S, A) policy, zero on disallowed actions and terminal states.
+    """
+
+    def __init__(self, mdp: TabularMDP, policy: torch.Tensor) -> None:
+        self.mdp = mdp
+        self.policy = policy
+        self.fast = enabled(policy, mdp.prob) and _fits(mdp) and policy.dtype == mdp.dtype
+        self._token = object()  # whose weights the buffer holds (no reference to self)
+        if self.fast:
+            self._layout = _layout(mdp)
+            self._weights()
+
+    def _weights(self) -> np.ndarray:
+        layout = self._layout
+        if layout.weight_owner[0] is not self._token:
+            if layout.weight.size == 0:
+                layout.weight.resize(layout.prob_t.shape, refcheck=False)
+            _threads()
+            _pair_weights(
+                layout.chunk,
+                layout.src_pair,
+                layout.prob_t,
+                _np(self.policy).reshape(-1),
+                layout.weight,
+            )
+            layout.weight_owner[0] = self._token
+        return layout.weight
+
+    def __call__(
+        self, source: torch.Tensor, u: torch.Tensor, out: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, float, float]:
+        """(u', Σ|u' − u|, Σ|u'|) with u' = source + γ P_πᵀ u, zeroed on terminal states;
+        ``out``, an optional (S,) buffer for u' (not ``u``), is used by the kernels."""
+        mdp = self.mdp
+        if not self.fast:
+            new = source + mdp.discount * push(mdp, self.policy * u[:, None])
+            if mdp.has_terminal:
+                new = torch.where(mdp.terminal, torch.zeros_like(new), new)
+            return new, float((new - u).abs().sum()), float(new.abs().sum())
+        layout = self._layout
+        weight = self._weights()
+        if out is None:
+            out = torch.empty(mdp.n_states, dtype=mdp.dtype)
+        scalar = _scalar(mdp.dtype)
+        _threads()
+        delta, size = _occupancy_sweep(
+            layout.chunk,
+            layout.indptr,
+            layout.src_state,
+            weight,
+            _np(source),
+            _np(u),
+            scalar(mdp.discount),
+            scalar(0),
+            layout.term_ptr,
+            layout.term_idx,
+            out.numpy(),
+        )
+        return out, float(delta), float(size)
