@@ -1,66 +1,126 @@
-"""Time per sweep of soft value iteration (forward) and of its adjoint (backward) solve.
+"""Time per sweep of soft value iteration (forward) and of its adjoint (visitation) solve,
+against the time to read the transition table once.
 
-Random sparse MDPs with S states, A actions and K successors per pair (the layout of
-``TabularMDP``). Prints a Markdown table; the numbers in docs/performance.md come from it.
+Two MDPs of 10⁶ states (by default): a random sparse MDP (`random_mdp(S, 4, 5)`: 4 actions,
+5 successors drawn uniformly over all states, the worst case for the caches) and a slippery
+1000 × 1000 gridworld (5 actions, 5 successors among the neighbours). For each, one sweep
+of the compiled kernels (`torch_irl.kernels`) and of the plain torch reference
+(`TORCH_IRL_KERNELS=torch`) is timed (the median of --repeats), next to the minimal traffic:
+an int32 successor index and a probability per entry, read once at the bandwidth measured in
+the same run (the median time of `torch.sum` over an array of that many bytes). Prints a
+Markdown table and writes JSON.
 
-    python benchmarks/soft_vi_sweep.py --sizes 10000 100000 1000000 --dtype float32
+    python benchmarks/soft_vi_sweep.py --json sweep.json
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
+import statistics
 import time
-import warnings
+from collections.abc import Callable
 
 import torch
 
-from torch_irl import soft_value_iteration
-from torch_irl.envs import random_mdp
+from torch_irl import kernels
+from torch_irl.envs import gridworld, random_mdp
+from torch_irl.mdp import TabularMDP
+
+
+def median_seconds(fn: Callable[[], object], repeats: int) -> float:
+    fn()  # warm up (and compile)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def read_seconds(n_bytes: int, repeats: int) -> float:
+    """Time to read n_bytes once (torch.sum over a float32 array of that size)."""
+    x = torch.ones(n_bytes // 4, dtype=torch.float32)
+    return median_seconds(lambda: x.sum(), repeats)
+
+
+def sweeps(mdp: TabularMDP, repeats: int) -> tuple[float, float]:
+    gen = torch.Generator().manual_seed(1)
+    reward = torch.randn(mdp.n_states, mdp.n_actions, generator=gen, dtype=mdp.dtype)
+    values = torch.zeros(mdp.n_states, dtype=mdp.dtype)
+    policy = torch.softmax(reward, -1)
+    operator = kernels.OccupancyOperator(mdp, policy)
+    forward = median_seconds(lambda: kernels.soft_sweep(mdp, reward, values, 1.0), repeats)
+    adjoint = median_seconds(lambda: operator(mdp.initial, mdp.initial), repeats)
+    return forward, adjoint
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
-    parser.add_argument("--actions", type=int, default=5)
-    parser.add_argument("--successors", type=int, default=5)
-    parser.add_argument("--sweeps", type=int, default=50)
-    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    parser.add_argument("--states", type=int, default=1_000_000, help="S (a square grid)")
+    parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    dtype = getattr(torch, args.dtype)
+    side = round(args.states**0.5)
     print(
         f"torch {torch.__version__}, {platform.processor() or platform.machine()}, "
-        f"{args.threads} threads, {args.dtype}, A={args.actions}, K={args.successors}"
+        f"{args.threads} threads"
     )
-    print("| S | forward ms/sweep | backward ms/sweep | bytes read/sweep | GB/s (fwd) |")
-    print("|---:|---:|---:|---:|---:|")
-    for n in args.sizes:
-        mdp = random_mdp(n, args.actions, args.successors, features="gaussian", dtype=dtype).mdp
-        reward = torch.randn(
-            n, args.actions, dtype=dtype, generator=torch.Generator().manual_seed(1)
-        )
-        r = reward.clone().requires_grad_()
-        # Warm up, then time a fixed number of sweeps (tol=0 never stops early).
-        soft_value_iteration(mdp, reward, tol=0.0, max_iters=2)
-        start = time.perf_counter()
-        res = soft_value_iteration(mdp, r, tol=0.0, max_iters=args.sweeps)
-        forward = (time.perf_counter() - start) / args.sweeps
-        loss = mdp.initial @ res.values
-        start = time.perf_counter()
-        # The adjoint solve also runs max_iters sweeps at tol=0.
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # tol=0 never converges
-            loss.backward()
-        backward = (time.perf_counter() - start) / args.sweeps
-        itemsize = torch.finfo(dtype).bits // 8
-        pairs = n * args.actions * args.successors
-        traffic = pairs * (8 + itemsize)  # next_state (int64) + prob, once per sweep
-        print(
-            f"| {n:,} | {1e3 * forward:.2f} | {1e3 * backward:.2f} | "
-            f"{traffic / 1e6:.0f} MB | {traffic / forward / 1e9:.2f} |"
-        )
+    print(
+        "| MDP | dtype | entries | minimal bytes | read ms | kernel fwd ms (× read) | "
+        "kernel adjoint ms (× read) | torch fwd ms | torch adjoint ms |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    rows = []
+    for dtype in (torch.float32, torch.float64):
+        worlds = {
+            "random, A=4, K=5": lambda dt=dtype: (
+                random_mdp(args.states, 4, 5, features="gaussian", dtype=dt).mdp
+            ),
+            f"gridworld {side}², A=5, K=5": lambda dt=dtype: (
+                gridworld(side, slip=0.2, discount=0.95, macro_cells=1, dtype=dt).mdp
+            ),
+        }
+        for name, build in worlds.items():
+            mdp = build()
+            entries = mdp.next_state.numel()
+            n_bytes = entries * (4 + dtype.itemsize)
+            read = read_seconds(n_bytes, args.repeats)
+            fwd, adj = sweeps(mdp, args.repeats)
+            os.environ["TORCH_IRL_KERNELS"] = "torch"
+            try:
+                ref_fwd, ref_adj = sweeps(mdp, max(3, args.repeats // 3))
+            finally:
+                del os.environ["TORCH_IRL_KERNELS"]
+            row = {
+                "mdp": name,
+                "dtype": str(dtype).removeprefix("torch."),
+                "entries": entries,
+                "minimal_bytes": n_bytes,
+                "read_ms": 1e3 * read,
+                "read_gb_per_s": n_bytes / read / 1e9,
+                "kernel_forward_ms": 1e3 * fwd,
+                "kernel_adjoint_ms": 1e3 * adj,
+                "torch_forward_ms": 1e3 * ref_fwd,
+                "torch_adjoint_ms": 1e3 * ref_adj,
+            }
+            rows.append(row)
+            print(
+                f"| {name} | {row['dtype']} | {entries / 1e6:.0f} M | {n_bytes / 1e6:.0f} MB | "
+                f"{row['read_ms']:.1f} ({row['read_gb_per_s']:.0f} GB/s) | "
+                f"{row['kernel_forward_ms']:.1f} ({fwd / read:.1f}×) | "
+                f"{row['kernel_adjoint_ms']:.1f} ({adj / read:.1f}×) | "
+                f"{row['torch_forward_ms']:.0f} | {row['torch_adjoint_ms']:.0f} |",
+                flush=True,
+            )
+            del mdp
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"threads": args.threads, "torch": torch.__version__, "rows": rows}, f)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,74 @@
+"""Steps per second of `MaxEntIRL.fit` on a small problem, where per-step overheads
+(Python, validation, logging, metrics) rather than the planner's arithmetic set the pace.
+
+A 5 × 5 gridworld (slip 0.1, a seeded normal reward per cell) with one-hot features, exact
+expert visitation of the optimal soft policy, Adam, a fixed number of steps (tol = 0);
+discounted (γ = 0.9, soft planner, warm starts) and finite horizon (H = 20). Both with the
+compiled kernels and with the torch reference (`TORCH_IRL_KERNELS=torch`). Prints a
+Markdown table and writes JSON.
+
+    python benchmarks/maxent_overhead.py --steps 500
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import torch
+
+from torch_irl import LinearReward, MaxEntConfig, MaxEntIRL, soft_value_iteration
+from torch_irl.envs import gridworld
+from torch_irl.planning.visitation import state_visitation
+from torch_irl.trainers.maxent import ExpertVisitation
+
+
+def steps_per_second(horizon: int | None, steps: int) -> float:
+    cells = torch.randn(5, 5, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    world = gridworld(
+        5,
+        slip=0.1,
+        cell_rewards=cells,
+        discount=0.9 if horizon is None else 1.0,
+        horizon=horizon,
+    )
+    mdp = world.mdp
+    expert = soft_value_iteration(mdp, world.true_reward).policy
+    demos = ExpertVisitation(visitation=state_visitation(mdp, expert), start=mdp.initial)
+    cfg = MaxEntConfig(optimizer="adam", lr=0.05, max_steps=steps, tol=0.0)
+    trainer = MaxEntIRL(mdp, world.features, LinearReward(mdp.n_states), demos, config=cfg)
+    trainer.fit(steps=5)  # warm up (compilation, first allocations)
+    start = time.perf_counter()
+    trainer.fit(steps=steps - 5)
+    return (steps - 5) / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=500)
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--json", help="write the results here")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} threads, float64, {args.steps} steps")
+    print("| problem | kernels steps/s | torch reference steps/s |")
+    print("|---|---:|---:|")
+    rows = []
+    for name, horizon in (("5×5 gridworld, γ = 0.9", None), ("5×5 gridworld, H = 20", 20)):
+        fast = steps_per_second(horizon, args.steps)
+        os.environ["TORCH_IRL_KERNELS"] = "torch"
+        try:
+            slow = steps_per_second(horizon, args.steps)
+        finally:
+            del os.environ["TORCH_IRL_KERNELS"]
+        rows.append({"problem": name, "kernels": fast, "torch": slow})
+        print(f"| {name} | {fast:.0f} | {slow:.0f} |", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"threads": args.threads, "rows": rows}, f)
+
+
+if __name__ == "__main__":
+    main()
