@@ -50,6 +50,7 @@ __all__ = [
     "expected_next",
     "finite_occupancy",
     "log_softmax",
+    "log_softmax_backward",
     "push",
     "soft_sweep",
 ]
@@ -583,16 +584,41 @@ class _LogSoftmax(torch.autograd.Function):
         return out.reshape(y.shape), None
 
 
-def log_softmax(x: torch.Tensor, temperature: float) -> torch.Tensor:
-    """log softmax(x/τ) over the last axis (differentiable), as ``torch.log_softmax``;
-    rows kernels on the CPU, where torch's reduction over a small last axis is slow."""
-    if (
+def _rows_ok(x: torch.Tensor) -> bool:
+    return not (
         numba is None
         or os.environ.get("TORCH_IRL_KERNELS", "numba") == "torch"
         or x.device.type != "cpu"
         or x.dtype not in (torch.float32, torch.float64)
         or x.shape[-1] > 64
-    ):
+    )
+
+
+def log_softmax_backward(
+    log_p: torch.Tensor, grad: torch.Tensor, temperature: float
+) -> torch.Tensor:
+    """The vector-Jacobian product of y = log softmax(x/τ) at y: (g − softmax·Σg)/τ."""
+    if not _rows_ok(log_p):
+        return (grad - log_p.exp() * grad.sum(-1, keepdim=True)) / temperature
+    return _LogSoftmax.backward(_Saved(log_p, temperature), grad)[0]
+
+
+@dataclass
+class _Saved:
+    """What _LogSoftmax.backward reads of its context."""
+
+    y: torch.Tensor
+    temperature: float
+
+    @property
+    def saved_tensors(self) -> tuple[torch.Tensor]:
+        return (self.y,)
+
+
+def log_softmax(x: torch.Tensor, temperature: float) -> torch.Tensor:
+    """log softmax(x/τ) over the last axis (differentiable), as ``torch.log_softmax``;
+    rows kernels on the CPU, where torch's reduction over a small last axis is slow."""
+    if not _rows_ok(x):
         return torch.log_softmax(x / temperature, dim=-1)
     out: torch.Tensor = _LogSoftmax.apply(x, temperature)
     return out

@@ -25,7 +25,7 @@ import warnings
 from typing import Any, Literal
 
 import torch
-from torch import nn
+from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
 from torch_irl import kernels
@@ -87,18 +87,14 @@ def _backward_induction(
     return torch.stack(vs[::-1]), torch.stack(qs[::-1])
 
 
-def _policy(mdp: TabularMDP, q: torch.Tensor, temperature: float) -> torch.Tensor:
-    pi = kernels.log_softmax(q, temperature).exp()
-    return torch.where(mdp.decides, pi, torch.zeros_like(pi))
-
-
 def _action_cotangent(mdp: TabularMDP, grad_q: torch.Tensor) -> torch.Tensor:
     # Q is a constant on terminal states and disallowed actions.
     return torch.where(mdp.decides, grad_q, torch.zeros_like(grad_q))
 
 
 class _SoftFixedPoint(torch.autograd.Function):
-    """(V, Q) at the soft Bellman fixed point, with the implicit (adjoint) backward pass."""
+    """(V, Q, log π) at the soft Bellman fixed point, with the implicit (adjoint) backward
+    pass."""
 
     @staticmethod
     def forward(
@@ -111,21 +107,24 @@ class _SoftFixedPoint(torch.autograd.Function):
         values: torch.Tensor,
         info: dict[str, Any],
         accelerate: bool,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         v, q, n, converged = _iterate(mdp, reward, temperature, tol, max_iters, values, accelerate)
         info.update(n_iters=n, converged=converged)
         ctx.mdp, ctx.temperature, ctx.tol, ctx.max_iters = mdp, temperature, tol, max_iters
         ctx.info, ctx.accelerate = info, accelerate
-        ctx.save_for_backward(q)
-        return v, q
+        log_pi = kernels.log_softmax(q, temperature)
+        ctx.save_for_backward(log_pi)
+        ctx.set_materialize_grads(False)
+        return v, q, log_pi
 
     @staticmethod
     @once_differentiable
-    def backward(ctx: Any, grad_v: torch.Tensor, grad_q: torch.Tensor) -> tuple[Any, ...]:
-        (q,) = ctx.saved_tensors
+    def backward(
+        ctx: Any, grad_v: Tensor | None, grad_q: Tensor | None, grad_log_pi: Tensor | None
+    ) -> tuple[Any, ...]:
+        (log_pi,) = ctx.saved_tensors
         mdp: TabularMDP = ctx.mdp
-        pi = _policy(mdp, q, ctx.temperature)
-        grad_q = _action_cotangent(mdp, grad_q)
+        pi, grad_v, grad_q = _cotangents(mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi)
         # info["warm_adjoint"] is a warm start for the adjoint solve (SoftValueIteration's);
         # the solution goes to info["adjoint"], so that a second backward pass through the
         # same graph starts from the same point and gives the same result.
@@ -150,25 +149,53 @@ class _SoftFixedPoint(torch.autograd.Function):
 
 
 class _SoftBackwardInduction(torch.autograd.Function):
-    """Finite-horizon (V_t, Q_t), with the forward visitation recursion as backward pass."""
+    """Finite-horizon (V_t, Q_t, log π_t), with the forward visitation recursion as backward
+    pass."""
 
     @staticmethod
     def forward(
         ctx: Any, reward: torch.Tensor, mdp: TabularMDP, temperature: float
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         v, q = _backward_induction(mdp, reward, temperature)
         ctx.mdp, ctx.temperature = mdp, temperature
-        ctx.save_for_backward(q)
-        return v, q
+        log_pi = kernels.log_softmax(q, temperature)
+        ctx.save_for_backward(log_pi)
+        ctx.set_materialize_grads(False)
+        return v, q, log_pi
 
     @staticmethod
     @once_differentiable
-    def backward(ctx: Any, grad_v: torch.Tensor, grad_q: torch.Tensor) -> tuple[Any, ...]:
-        (q,) = ctx.saved_tensors
+    def backward(
+        ctx: Any, grad_v: Tensor | None, grad_q: Tensor | None, grad_log_pi: Tensor | None
+    ) -> tuple[Any, ...]:
+        (log_pi,) = ctx.saved_tensors
         mdp: TabularMDP = ctx.mdp
-        pi = _policy(mdp, q, ctx.temperature)
-        _, pairs = finite_occupancy(mdp, pi, grad_v, _action_cotangent(mdp, grad_q))
+        pi, grad_v, grad_q = _cotangents(mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi)
+        _, pairs = finite_occupancy(mdp, pi, grad_v, grad_q)
         return pairs, None, None
+
+
+def _cotangents(
+    mdp: TabularMDP,
+    log_pi: Tensor,
+    temperature: float,
+    grad_v: Tensor | None,
+    grad_q: Tensor | None,
+    grad_log_pi: Tensor | None,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """(π, V̄, Q̄) for the backward passes: π from the saved log π (zero where nothing is
+    decided), the cotangent of log π folded into Q̄ (∂ log π/∂Q = (I − π)/τ row by row), and
+    missing cotangents as zeros."""
+    pi = torch.where(mdp.decides, log_pi.exp(), torch.zeros_like(log_pi))
+    if grad_q is None:
+        grad_q = torch.zeros_like(log_pi)
+    if grad_log_pi is not None:
+        # Rows where log π is −inf (disallowed) carry no cotangent.
+        g = torch.where(torch.isfinite(log_pi), grad_log_pi, torch.zeros_like(grad_log_pi))
+        grad_q = grad_q + kernels.log_softmax_backward(log_pi, g, temperature)
+    if grad_v is None:
+        grad_v = torch.zeros(log_pi.shape[:-1], dtype=log_pi.dtype, device=log_pi.device)
+    return pi, grad_v, _action_cotangent(mdp, grad_q)
 
 
 def soft_value_iteration(
@@ -227,9 +254,10 @@ def soft_value_iteration(
 
     if mdp.horizon is not None:
         if gradient == "implicit":
-            v, q = _SoftBackwardInduction.apply(r, mdp, temperature)
+            v, q, log_policy = _SoftBackwardInduction.apply(r, mdp, temperature)
         else:
             v, q = _backward_induction(mdp, r, temperature)
+            log_policy = torch.log_softmax(q / temperature, dim=-1)
         n, converged = mdp.horizon, True
     else:
         init = initial_values(mdp, values)
@@ -238,11 +266,13 @@ def soft_value_iteration(
             if info.get("warm_adjoint") is not None:
                 info["warm_adjoint"] = initial_values(mdp, info["warm_adjoint"])
             fast = accelerate and mdp.discount < 1
-            v, q = _SoftFixedPoint.apply(r, mdp, temperature, tol, max_iters, init, info, fast)
+            v, q, log_policy = _SoftFixedPoint.apply(
+                r, mdp, temperature, tol, max_iters, init, info, fast
+            )
             n, converged = info["n_iters"], info["converged"]
         else:
             v, q, n, converged = _iterate(mdp, r, temperature, tol, max_iters, init, False)
-    log_policy = kernels.log_softmax(q, temperature)
+            log_policy = torch.log_softmax(q / temperature, dim=-1)
     return PlanningResult(
         values=v,
         q_values=q,
