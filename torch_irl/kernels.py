@@ -388,7 +388,7 @@ def _scalar(dtype: torch.dtype) -> Any:
 # ------------------------------------------------------------------------- the API
 def expected_next(mdp: TabularMDP, values: torch.Tensor) -> torch.Tensor:
     """(S, A) E[v(s') | s, a] = Σ_k P(k | s, a) v(next_state[s, a, k])."""
-    if not (enabled(values, mdp.prob) and _fits(mdp)):
+    if not (enabled(values, mdp.prob) and _fits(mdp)) or values.dtype != mdp.dtype:
         return (mdp.prob * values[mdp.next_state]).sum(-1)
     layout = _layout(mdp)
     out = torch.empty(mdp.n_states, mdp.n_actions, dtype=values.dtype)
@@ -398,7 +398,7 @@ def expected_next(mdp: TabularMDP, values: torch.Tensor) -> torch.Tensor:
         layout.chunk,
         layout.next_state.reshape(n, -1),
         layout.prob.reshape(n, -1),
-        _np(values.to(mdp.dtype)),
+        _np(values),
         out.numpy().reshape(n),
     )
     return out
