@@ -183,4 +183,5 @@ def test_finite_horizon_kernels_equal_the_torch_reference(dtype, reference):
     tol = dict(rtol=1e-12, atol=1e-12) if dtype == torch.float64 else dict(rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(fast.values, slow.values, **tol)
     torch.testing.assert_close(fast.q_values, slow.q_values, **tol)
+    torch.testing.assert_close(fast.log_policy, slow.log_policy, **tol)  # terminal rows too
     torch.testing.assert_close(fast_grad, slow_grad, **tol)

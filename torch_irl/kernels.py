@@ -218,8 +218,9 @@ if numba is not None:
         term_idx: Any,
         values: Any,
         q_out: Any,
+        log_pi: Any,
     ) -> None:  # pragma: no cover
-        # values (H, S), q_out (H, S, A); r is −inf on disallowed actions.
+        # values (H, S), q_out and log_pi (H, S, A); r is −inf on disallowed actions.
         horizon, n_states, n_actions = q_out.shape
         k_max = ns.shape[2]
         n_chunks = (n_states + chunk - 1) // chunk
@@ -239,13 +240,22 @@ if numba is not None:
                     total = zero
                     for a in range(n_actions):
                         total += np.exp((q_out[t, s, a] - best) * inv_tau)
-                    values[t, s] = best + tau * np.log(total)
+                    log_total = np.log(total)
+                    values[t, s] = best + tau * log_total
+                    for a in range(n_actions):
+                        log_pi[t, s, a] = (q_out[t, s, a] - best) * inv_tau - log_total
                 for i in range(term_ptr[c], term_ptr[c + 1]):
+                    # No decision: value 0, Q = 0 on allowed actions, π uniform over them.
                     s = term_idx[i]
                     values[t, s] = zero
+                    n_allowed = 0
                     for a in range(n_actions):
                         if r[s, a] > -np.inf:
                             q_out[t, s, a] = zero
+                            n_allowed += 1
+                    for a in range(n_actions):
+                        if r[s, a] > -np.inf:
+                            log_pi[t, s, a] = -np.log(zero + n_allowed)
 
     @_jit
     def _finite_occupancy(
@@ -479,9 +489,10 @@ def soft_sweep(
 
 def backward_induction(
     mdp: TabularMDP, reward: torch.Tensor, temperature: float
-) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """Finite horizon: V_t, Q_t for t = H−1..0 from V_H = 0 ((H, S), (H, S, A)), as
-    ``torch_irl.planning.soft`` defines them; None where the kernels do not apply."""
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """Finite horizon: V_t, Q_t and log π_t for t = H−1..0 from V_H = 0 ((H, S), (H, S, A),
+    (H, S, A)), as ``torch_irl.planning.soft`` defines them; None where the kernels do not
+    apply."""
     if not (enabled(reward, mdp.prob) and _fits(mdp)) or mdp.horizon is None:
         return None
     layout = _layout(mdp)
@@ -490,6 +501,7 @@ def backward_induction(
         r = r.masked_fill(~mdp.allowed, float("-inf"))
     values = torch.empty(mdp.horizon, mdp.n_states, dtype=mdp.dtype)
     q = torch.empty(mdp.horizon, mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
+    log_pi = torch.empty_like(q)
     scalar = _scalar(mdp.dtype)
     _threads()
     _backward_induction(
@@ -505,8 +517,9 @@ def backward_induction(
         layout.term_idx,
         values.numpy(),
         q.numpy(),
+        log_pi.numpy(),
     )
-    return values, q
+    return values, q, log_pi
 
 
 def finite_occupancy(

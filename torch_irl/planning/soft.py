@@ -71,8 +71,9 @@ def _iterate(
 
 def _backward_induction(
     mdp: TabularMDP, reward: torch.Tensor, temperature: float
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Finite horizon: V_H = 0, Q_t = r + γ P V_{t+1}, V_t = softmax_τ Q_t; ((H,S), (H,S,A))."""
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Finite horizon: V_H = 0, Q_t = r + γ P V_{t+1}, V_t = softmax_τ Q_t; ((H,S), (H,S,A),
+    and log π_t (H,S,A) where the kernel computed it in the same pass, else None)."""
     assert mdp.horizon is not None  # callers check
     fused = kernels.backward_induction(mdp, reward, temperature)
     if fused is not None:
@@ -84,7 +85,7 @@ def _backward_induction(
         v = soft_values(mdp, q, temperature)
         vs.append(v)
         qs.append(q)
-    return torch.stack(vs[::-1]), torch.stack(qs[::-1])
+    return torch.stack(vs[::-1]), torch.stack(qs[::-1]), None
 
 
 def _action_cotangent(mdp: TabularMDP, grad_q: torch.Tensor) -> torch.Tensor:
@@ -145,7 +146,8 @@ class _SoftFixedPoint(torch.autograd.Function):
                 RuntimeWarning,
                 stacklevel=2,
             )
-        return grad_q + pi * u[:, None], None, None, None, None, None, None, None
+        grad_r = pi * u[:, None] if grad_q is None else grad_q + pi * u[:, None]
+        return grad_r, None, None, None, None, None, None, None
 
 
 class _SoftBackwardInduction(torch.autograd.Function):
@@ -156,9 +158,10 @@ class _SoftBackwardInduction(torch.autograd.Function):
     def forward(
         ctx: Any, reward: torch.Tensor, mdp: TabularMDP, temperature: float
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        v, q = _backward_induction(mdp, reward, temperature)
+        v, q, log_pi = _backward_induction(mdp, reward, temperature)
         ctx.mdp, ctx.temperature = mdp, temperature
-        log_pi = kernels.log_softmax(q, temperature)
+        if log_pi is None:
+            log_pi = kernels.log_softmax(q, temperature)
         ctx.save_for_backward(log_pi)
         ctx.set_materialize_grads(False)
         return v, q, log_pi
@@ -182,20 +185,19 @@ def _cotangents(
     grad_v: Tensor | None,
     grad_q: Tensor | None,
     grad_log_pi: Tensor | None,
-) -> tuple[Tensor, Tensor, Tensor]:
+) -> tuple[Tensor, Tensor, Tensor | None]:
     """(π, V̄, Q̄) for the backward passes: π from the saved log π (zero where nothing is
-    decided), the cotangent of log π folded into Q̄ (∂ log π/∂Q = (I − π)/τ row by row), and
-    missing cotangents as zeros."""
+    decided), the cotangent of log π folded into Q̄ (∂ log π/∂Q = (I − π)/τ row by row), a
+    missing V̄ as zeros and a missing Q̄ as None (no action source)."""
     pi = torch.where(mdp.decides, log_pi.exp(), torch.zeros_like(log_pi))
-    if grad_q is None:
-        grad_q = torch.zeros_like(log_pi)
     if grad_log_pi is not None:
         # Rows where log π is −inf (disallowed) carry no cotangent.
         g = torch.where(torch.isfinite(log_pi), grad_log_pi, torch.zeros_like(grad_log_pi))
-        grad_q = grad_q + kernels.log_softmax_backward(log_pi, g, temperature)
+        g = kernels.log_softmax_backward(log_pi, g, temperature)
+        grad_q = g if grad_q is None else grad_q + g
     if grad_v is None:
         grad_v = torch.zeros(log_pi.shape[:-1], dtype=log_pi.dtype, device=log_pi.device)
-    return pi, grad_v, _action_cotangent(mdp, grad_q)
+    return pi, grad_v, None if grad_q is None else _action_cotangent(mdp, grad_q)
 
 
 def soft_value_iteration(
@@ -256,7 +258,7 @@ def soft_value_iteration(
         if gradient == "implicit":
             v, q, log_policy = _SoftBackwardInduction.apply(r, mdp, temperature)
         else:
-            v, q = _backward_induction(mdp, r, temperature)
+            v, q, _ = _backward_induction(mdp, r, temperature)
             log_policy = torch.log_softmax(q / temperature, dim=-1)
         n, converged = mdp.horizon, True
     else:
