@@ -62,9 +62,14 @@ def _chunk(n_states: int) -> int:
     return int(min(4096, max(64, 2 ** int(math.log2(max(1, n_states // 32))))))
 
 
+def _compiled() -> bool:
+    """Numba is there and ``TORCH_IRL_KERNELS=torch`` does not ask for the reference."""
+    return numba is not None and os.environ.get("TORCH_IRL_KERNELS", "numba") != "torch"
+
+
 def enabled(*tensors: torch.Tensor) -> bool:
     """Whether the compiled kernels serve these tensors (CPU, no autograd needed)."""
-    if numba is None or os.environ.get("TORCH_IRL_KERNELS", "numba") == "torch":
+    if not _compiled():
         return False
     if any(t.device.type != "cpu" for t in tensors):
         return False
@@ -581,29 +586,33 @@ class _LogSoftmax(torch.autograd.Function):
     @staticmethod
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
         (y,) = ctx.saved_tensors
-        rows = y.reshape(-1, y.shape[-1])
-        g = grad.reshape(rows.shape).contiguous()
-        out = torch.empty_like(rows)
-        scalar = _scalar(y.dtype)
-        _threads()
-        _log_softmax_grad(
-            _chunk(len(rows)),
-            rows.numpy(),
-            g.numpy(),
-            scalar(1 / ctx.temperature),
-            scalar(0),
-            out.numpy(),
-        )
-        return out.reshape(y.shape), None
+        return _log_softmax_vjp(y, grad, ctx.temperature), None
+
+
+def _log_softmax_vjp(y: torch.Tensor, grad: torch.Tensor, temperature: float) -> torch.Tensor:
+    rows = y.reshape(-1, y.shape[-1])
+    g = grad.reshape(rows.shape).contiguous()
+    out = torch.empty_like(rows)
+    scalar = _scalar(y.dtype)
+    _threads()
+    _log_softmax_grad(
+        _chunk(len(rows)),
+        rows.numpy(),
+        g.numpy(),
+        scalar(1 / temperature),
+        scalar(0),
+        out.numpy(),
+    )
+    return out.reshape(y.shape)
 
 
 def _rows_ok(x: torch.Tensor) -> bool:
-    return not (
-        numba is None
-        or os.environ.get("TORCH_IRL_KERNELS", "numba") == "torch"
-        or x.device.type != "cpu"
-        or x.dtype not in (torch.float32, torch.float64)
-        or x.shape[-1] > 64
+    """Whether the row kernels serve x (CPU, float, a small last axis)."""
+    return (
+        _compiled()
+        and x.device.type == "cpu"
+        and x.dtype in (torch.float32, torch.float64)
+        and x.shape[-1] <= 64
     )
 
 
@@ -613,19 +622,7 @@ def log_softmax_backward(
     """The vector-Jacobian product of y = log softmax(x/τ) at y: (g − softmax·Σg)/τ."""
     if not _rows_ok(log_p):
         return (grad - log_p.exp() * grad.sum(-1, keepdim=True)) / temperature
-    return _LogSoftmax.backward(_Saved(log_p, temperature), grad)[0]
-
-
-@dataclass
-class _Saved:
-    """What _LogSoftmax.backward reads of its context."""
-
-    y: torch.Tensor
-    temperature: float
-
-    @property
-    def saved_tensors(self) -> tuple[torch.Tensor]:
-        return (self.y,)
+    return _log_softmax_vjp(log_p, grad, temperature)
 
 
 def log_softmax(x: torch.Tensor, temperature: float) -> torch.Tensor:
