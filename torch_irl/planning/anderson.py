@@ -50,8 +50,8 @@ def fixed_point(
         x: the first iterate (not written to).
         rule: the stopping rule (``rule.converged`` says whether it was met).
         max_iters: most applications of T.
-        accelerate: mix iterates by Anderson acceleration (only for a contraction with a
-            known rate, γ < 1: for γ = 1 the rule estimates the rate from plain steps).
+        accelerate: mix iterates by Anderson acceleration; ignored for γ = 1 (a rule
+            without a known rate, which it estimates from plain steps).
         memory: the history length m.
 
     Returns:
@@ -59,7 +59,7 @@ def fixed_point(
     """
     # Buffers reused across sweeps: a fresh large tensor per sweep costs its page faults.
     images = [torch.empty_like(x.detach()) for _ in range(2)]
-    if not accelerate:
+    if not (accelerate and rule.discount < 1):
         n = 0
         for n in range(1, max_iters + 1):
             x, delta, size = step(x, images[n % 2])

@@ -267,9 +267,8 @@ def soft_value_iteration(
             info = {} if info is None else info
             if info.get("warm_adjoint") is not None:
                 info["warm_adjoint"] = initial_values(mdp, info["warm_adjoint"])
-            fast = accelerate and mdp.discount < 1
             v, q, log_policy = _SoftFixedPoint.apply(
-                r, mdp, temperature, tol, max_iters, init, info, fast
+                r, mdp, temperature, tol, max_iters, init, info, accelerate
             )
             n, converged = info["n_iters"], info["converged"]
         else:

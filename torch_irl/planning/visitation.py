@@ -71,7 +71,7 @@ def discounted_occupancy(
     def step(x: torch.Tensor, out: torch.Tensor) -> tuple[torch.Tensor, float, float]:
         return operator(b, x, out)
 
-    u, n = fixed_point(step, u, rule, max_iters, accelerate=accelerate and mdp.discount < 1)
+    u, n = fixed_point(step, u, rule, max_iters, accelerate=accelerate)
     return u, n, rule.converged
 
 
