@@ -21,6 +21,7 @@ __all__ = [
     "check_finite_features",
     "coordinate_features",
     "grid_waypoints",
+    "macro_cell_features",
     "most_likely_successor",
     "object_distance_features",
     "one_hot_features",
@@ -308,3 +309,17 @@ def successor_kernel_features(
     y = torch.where(mdp.decides, y, here).cpu()
     phi = rbf_features(points[y], points[w], width=math.sqrt(1.0 / (2.0 * c)))
     return torch.where(phi < KERNEL_FLOOR, torch.zeros_like(phi), phi).to(mdp.device)
+
+
+def macro_cell_features(
+    rows: torch.Tensor,
+    cols: torch.Tensor,
+    n_rows: int,
+    n_cols: int,
+    m: int,
+    dtype: torch.dtype = torch.float64,
+) -> torch.Tensor:
+    """(S, m²) indicators of m × m blocks of a grid: cell (r, c) is in block
+    (⌊r·m/n_rows⌋, ⌊c·m/n_cols⌋), numbered row-major."""
+    block = (rows * m // n_rows) * m + cols * m // n_cols
+    return torch.nn.functional.one_hot(block, m * m).to(dtype)

@@ -8,7 +8,7 @@ import torch
 
 from torch_irl.envs.grid import ACTION_NAMES, check_layout, step_cells
 from torch_irl.envs.world import World
-from torch_irl.features import one_hot_features
+from torch_irl.features import macro_cell_features, one_hot_features
 from torch_irl.mdp import TabularMDP
 from torch_irl.memory import check_memory
 
@@ -149,17 +149,3 @@ def _check_size(n_cells: int, dtype: torch.dtype, macro_cells: int | None) -> No
     table = n_cells * 25 * (8 + dtype.itemsize)
     n_features = n_cells if macro_cells is None else macro_cells**2
     check_memory(table + n_cells * n_features * dtype.itemsize, f"a gridworld of {n_cells} cells")
-
-
-def macro_cell_features(
-    rows: torch.Tensor,
-    cols: torch.Tensor,
-    n_rows: int,
-    n_cols: int,
-    m: int,
-    dtype: torch.dtype = torch.float64,
-) -> torch.Tensor:
-    """(S, m²) indicators of m × m blocks of a grid: cell (r, c) is in block
-    (⌊r·m/rows⌋, ⌊c·m/cols⌋), numbered row-major."""
-    block = (rows * m // n_rows) * m + cols * m // n_cols
-    return torch.nn.functional.one_hot(block, m * m).to(dtype)
