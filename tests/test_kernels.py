@@ -185,3 +185,51 @@ def test_finite_horizon_kernels_equal_the_torch_reference(dtype, reference):
     torch.testing.assert_close(fast.q_values, slow.q_values, **tol)
     torch.testing.assert_close(fast.log_policy, slow.log_policy, **tol)  # terminal rows too
     torch.testing.assert_close(fast_grad, slow_grad, **tol)
+
+
+def _ulps(got: np.ndarray, exact: np.ndarray, dtype) -> np.ndarray:
+    """|got − exact| in units in the last place of ``dtype`` at the exact value."""
+    spacing = np.spacing(np.maximum(np.abs(exact), np.finfo(dtype).tiny).astype(dtype))
+    return np.abs(got.astype(np.float64) - exact) / spacing.astype(np.float64)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_vectorised_exp_and_log_agree_with_the_c_library(dtype):
+    numba = kernels.numba
+    from torch_irl.vecmath import exp_array, log_array
+
+    @numba.njit
+    def vexp(x, out, scratch):
+        exp_array(x, out, scratch)
+
+    @numba.njit
+    def vlog(x, out, scratch):
+        log_array(x, out, scratch)
+
+    rng = np.random.default_rng(7)
+    cut = -708.0 if dtype == np.float64 else -87.0
+    special = [0.0, -0.0, -1e-30, -np.inf, cut, np.nextafter(cut, 0), cut - 0.5, -1e4, 1.0, 20.0]
+    x = np.concatenate([-rng.exponential(5.0, 200_000), rng.uniform(-750, 10, 200_000), special])
+    x = x.astype(dtype)
+    out, scratch = np.empty_like(x), np.empty_like(x)
+    vexp(x, out, scratch)
+    exact = np.exp(x.astype(np.float64))  # a float64 oracle for both dtypes
+    kept = x >= cut
+    assert _ulps(out[kept], exact[kept], dtype).max() <= 1.5
+    assert np.all(out[~kept] == 0)  # flushed below the cut, exp(−∞) = 0 included
+    assert out[special.index(0.0) - len(special)] == 1.0
+
+    info = np.finfo(dtype)
+    y = np.concatenate(
+        [
+            rng.uniform(1, 8, 200_000),  # the sums of a log-sum-exp
+            np.exp(rng.uniform(-80, 80, 200_000)),
+            [1.0, np.nextafter(dtype(1), dtype(2)), np.nextafter(dtype(1), dtype(0))],
+            [np.sqrt(2), 2.0, 0.5, info.tiny, info.max],
+        ]
+    ).astype(dtype)
+    out, scratch = np.empty_like(y), np.empty_like(y)
+    vlog(y, out, scratch)
+    exact = np.log(y.astype(np.float64))
+    assert _ulps(out, exact, dtype).max() <= 2.5
+    assert out[-len(y) + 200_000 * 2] == 0.0  # log 1 exactly

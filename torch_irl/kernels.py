@@ -33,6 +33,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from torch_irl.vecmath import exp_array, log_array
+
 if TYPE_CHECKING:
     from torch_irl.mdp import TabularMDP
 
@@ -95,8 +97,11 @@ if numba is not None:
     )
 
     @_jit
-    def _expected_next(chunk: Any, ns: Any, p: Any, v: Any, out: Any) -> None:  # pragma: no cover
-        n, k_max = ns.shape  # rows are (s, a) pairs
+    def _expected_next(
+        chunk: Any, k_axis: Any, ns: Any, p: Any, v: Any, out: Any
+    ) -> None:  # pragma: no cover
+        n = ns.shape[0]  # rows are (s, a) pairs
+        k_max = len(k_axis)
         for c in prange((n + chunk - 1) // chunk):
             for i in range(c * chunk, min(n, (c + 1) * chunk)):
                 acc = 0.0
@@ -119,6 +124,7 @@ if numba is not None:
     @_jit
     def _soft_sweep(
         chunk: Any,
+        k_axis: Any,
         ns: Any,
         p: Any,
         r: Any,
@@ -133,26 +139,43 @@ if numba is not None:
     ) -> tuple[float, float]:  # pragma: no cover
         # r is −inf on disallowed actions (exp gives 0 there); gamma, tau, inv_tau = 1/tau
         # and zero carry the dtype of v, so that float32 tables are summed in float32.
-        n_states, n_actions, k_max = ns.shape
+        n_states, n_actions = ns.shape[:2]
+        k_max = len(k_axis)
         n_chunks = (n_states + chunk - 1) // chunk
         deltas = np.zeros(n_chunks)
         sizes = np.zeros(n_chunks)
         for c in prange(n_chunks):
             lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
-            q = np.empty(n_actions, v.dtype)
+            # Per chunk: the scaled advantages (q − max q)/τ of its states, their
+            # exponentials and the logarithms of the sums, each as one vectorised pass.
+            x = np.empty((hi - lo) * n_actions, v.dtype)
+            e = np.empty_like(x)
+            scratch = np.empty_like(x)
+            best = np.empty(hi - lo, v.dtype)
+            total = np.empty(hi - lo, v.dtype)
+            log_total = np.empty_like(total)
             for s in range(lo, hi):
+                j = (s - lo) * n_actions
                 for a in range(n_actions):
                     acc = zero
                     for k in range(k_max):
                         acc += p[s, a, k] * v[ns[s, a, k]]
-                    q[a] = r[s, a] + gamma * acc
-                best = q[0]
+                    x[j + a] = r[s, a] + gamma * acc
+                b = x[j]
                 for a in range(1, n_actions):
-                    best = max(best, q[a])
-                total = zero
+                    b = max(b, x[j + a])
+                best[s - lo] = b
                 for a in range(n_actions):
-                    total += np.exp((q[a] - best) * inv_tau)
-                out[s] = best + tau * np.log(total)
+                    x[j + a] = (x[j + a] - b) * inv_tau
+            exp_array(x, e, scratch)
+            for i in range(hi - lo):
+                t = zero
+                for a in range(n_actions):
+                    t += e[i * n_actions + a]
+                total[i] = t
+            log_array(total, log_total, scratch)
+            for s in range(lo, hi):
+                out[s] = best[s - lo] + tau * log_total[s - lo]
             for i in range(term_ptr[c], term_ptr[c + 1]):
                 out[term_idx[i]] = zero
             delta = 0.0
@@ -212,6 +235,7 @@ if numba is not None:
     @_jit
     def _backward_induction(
         chunk: Any,
+        k_axis: Any,
         ns: Any,
         p: Any,
         r: Any,
@@ -227,12 +251,19 @@ if numba is not None:
     ) -> None:  # pragma: no cover
         # values (H, S), q_out and log_pi (H, S, A); r is −inf on disallowed actions.
         horizon, n_states, n_actions = q_out.shape
-        k_max = ns.shape[2]
+        k_max = len(k_axis)
         n_chunks = (n_states + chunk - 1) // chunk
         for t in range(horizon - 1, -1, -1):
             for c in prange(n_chunks):
                 lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
+                # As in _soft_sweep: x holds (q − max q)/τ, e its exponentials.
+                x = np.empty((hi - lo) * n_actions, values.dtype)
+                e = np.empty_like(x)
+                scratch = np.empty_like(x)
+                total = np.empty(hi - lo, values.dtype)
+                log_total = np.empty_like(total)
                 for s in range(lo, hi):
+                    j = (s - lo) * n_actions
                     for a in range(n_actions):
                         acc = zero
                         if t + 1 < horizon:
@@ -242,13 +273,21 @@ if numba is not None:
                     best = q_out[t, s, 0]
                     for a in range(1, n_actions):
                         best = max(best, q_out[t, s, a])
-                    total = zero
+                    values[t, s] = best
                     for a in range(n_actions):
-                        total += np.exp((q_out[t, s, a] - best) * inv_tau)
-                    log_total = np.log(total)
-                    values[t, s] = best + tau * log_total
+                        x[j + a] = (q_out[t, s, a] - best) * inv_tau
+                exp_array(x, e, scratch)
+                for i in range(hi - lo):
+                    acc = zero
                     for a in range(n_actions):
-                        log_pi[t, s, a] = (q_out[t, s, a] - best) * inv_tau - log_total
+                        acc += e[i * n_actions + a]
+                    total[i] = acc
+                log_array(total, log_total, scratch)
+                for s in range(lo, hi):
+                    j = (s - lo) * n_actions
+                    values[t, s] += tau * log_total[s - lo]
+                    for a in range(n_actions):
+                        log_pi[t, s, a] = x[j + a] - log_total[s - lo]
                 for i in range(term_ptr[c], term_ptr[c + 1]):
                     # No decision: value 0, Q = 0 on allowed actions, π uniform over them.
                     s = term_idx[i]
@@ -308,28 +347,44 @@ if numba is not None:
         # out[i] = (x[i] − max x[i])/τ − log Σ exp((x[i] − max x[i])/τ); rows of −inf stay.
         n, width = x.shape
         for c in prange((n + chunk - 1) // chunk):
-            for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            lo, hi = c * chunk, min(n, (c + 1) * chunk)
+            e = np.empty((hi - lo) * width, x.dtype)
+            scratch = np.empty_like(e)
+            total = np.empty(hi - lo, x.dtype)
+            log_total = np.empty_like(total)
+            for i in range(lo, hi):
                 best = x[i, 0]
                 for a in range(1, width):
                     best = max(best, x[i, a])
-                total = zero
                 for a in range(width):
-                    total += np.exp((x[i, a] - best) * inv_tau)
-                log_total = np.log(total)
+                    out[i, a] = (x[i, a] - best) * inv_tau
+            exp_array(out[lo:hi].reshape(-1), e, scratch)
+            for i in range(hi - lo):
+                acc = zero
                 for a in range(width):
-                    out[i, a] = (x[i, a] - best) * inv_tau - log_total
+                    acc += e[i * width + a]
+                total[i] = acc
+            log_array(total, log_total, scratch)
+            for i in range(lo, hi):
+                for a in range(width):
+                    out[i, a] -= log_total[i - lo]
 
     @_jit
     def _log_softmax_grad(chunk: Any, y: Any, g: Any, inv_tau: Any, zero: Any, out: Any) -> None:
         # d/dx of y = log_softmax(x/τ): (g − softmax · Σ g)/τ, with zero where y = −inf.
         n, width = y.shape
         for c in prange((n + chunk - 1) // chunk):
-            for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            lo, hi = c * chunk, min(n, (c + 1) * chunk)
+            e = np.empty((hi - lo) * width, y.dtype)
+            scratch = np.empty_like(e)
+            exp_array(y[lo:hi].reshape(-1), e, scratch)
+            for i in range(lo, hi):
                 total = zero
                 for a in range(width):
                     total += g[i, a]
+                j = (i - lo) * width
                 for a in range(width):
-                    out[i, a] = (g[i, a] - np.exp(y[i, a]) * total) * inv_tau
+                    out[i, a] = (g[i, a] - e[j + a] * total) * inv_tau
 
 
 # ------------------------------------------------------------------ the cached layout
@@ -338,6 +393,9 @@ class _Layout:
     """The table in the kernels' layout: int32 rows and its transpose (CSR by successor)."""
 
     next_state: np.ndarray  # (S, A, K) int32
+    # K zeros: the length of a tuple is a constant when Numba compiles a kernel, so the
+    # loops over the successors are unrolled (twice as fast as a loop bounded at run time).
+    k_axis: tuple[int, ...]
     prob: np.ndarray  # (S, A, K)
     indptr: np.ndarray  # (S + 1,) int64: incoming entries of state t are indptr[t]:indptr[t+1]
     src_pair: np.ndarray  # (nnz,) int32: s·A + a of each incoming entry
@@ -375,6 +433,7 @@ def _layout(mdp: TabularMDP) -> _Layout:
     term_ptr = torch.searchsorted(term_idx, bounds)
     layout = _Layout(
         next_state=_np(next_state),
+        k_axis=(0,) * mdp.n_successors,
         prob=_np(mdp.prob),
         indptr=_np(indptr),
         src_pair=_np(src_pair),
@@ -411,6 +470,7 @@ def expected_next(mdp: TabularMDP, values: torch.Tensor) -> torch.Tensor:
     _threads()
     _expected_next(
         layout.chunk,
+        layout.k_axis,
         layout.next_state.reshape(n, -1),
         layout.prob.reshape(n, -1),
         _np(values),
@@ -477,6 +537,7 @@ def soft_sweep(
     _threads()
     delta, size = _soft_sweep(
         layout.chunk,
+        layout.k_axis,
         layout.next_state,
         layout.prob,
         _np(reward),
@@ -511,6 +572,7 @@ def backward_induction(
     _threads()
     _backward_induction(
         layout.chunk,
+        layout.k_axis,
         layout.next_state,
         layout.prob,
         _np(r),

@@ -1,0 +1,168 @@
+"""The exponential and the logarithm as loops a compiler vectorises, for the CPU kernels.
+
+A soft Bellman backup spends most of its arithmetic on A exponentials and a logarithm per
+state. Numba compiles ``np.exp`` and ``np.log`` to one call of the C library per element;
+without a vector math library (Numba's PyPI build has none) those calls cost 5-7 ns each
+and took about half of a sweep's time. The functions here compute the same values from
+arithmetic that LLVM turns into SIMD instructions, over whole buffers:
+
+- :func:`exp_array`: ``out = exp(x)``, Cody-Waite range reduction x = k ln 2 + r with
+  |r| ≤ ln 2 / 2, a Taylor polynomial of e^r (degree 13 in float64, 7 in float32) and the
+  scale 2^k written into the exponent bits;
+- :func:`log_array`: ``out = log(x)`` for positive normal x, the exponent bits taken out,
+  the mantissa m brought into [√2/2, √2] and log m = 2 atanh((m − 1)/(m + 1)) as an odd
+  series.
+
+The results lie within 1.5 (exp) and 2.5 (log) units in the last place of the exact value
+(``tests/test_kernels.py`` checks 400,000 points of each against a float64 oracle). ``exp_array`` flushes results below exp(−708) (float64) or
+exp(−87) (float32), about 10⁻³⁰⁷ and 10⁻³⁸, to zero, and exp(−∞) is 0; its arguments must
+lie below 709 (float64) or 88 (float32). ``log_array`` takes positive normal numbers only.
+Each function takes a scratch buffer of x's dtype and at least x's length (it holds bit
+patterns), so that the kernels calling them allocate nothing per element. ``out`` may be
+``x``, but should not be: the compiler vectorises a loop only after a run-time check that
+its arrays do not overlap, and runs it scalar (4-5 times slower) where they do.
+
+These are Numba overloads: callable from compiled code only (``torch_irl.kernels``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+numba: Any
+try:  # pragma: no cover - exercised by whichever branch the environment has
+    import numba
+    from numba.extending import overload
+except ImportError:  # pragma: no cover
+    numba = None
+
+__all__ = ["exp_array", "log_array"]
+
+
+def exp_array(x: Any, out: Any, scratch: Any) -> None:  # pragma: no cover - compiled only
+    """out[i] = exp(x[i]) for 1-D arrays of one float dtype (``scratch`` too)."""
+    raise TypeError("exp_array is compiled code: call it from a Numba kernel")
+
+
+def log_array(x: Any, out: Any, scratch: Any) -> None:  # pragma: no cover - compiled only
+    """out[i] = log(x[i]) for positive normal x[i], 1-D arrays of one float dtype."""
+    raise TypeError("log_array is compiled code: call it from a Numba kernel")
+
+
+@dataclass(frozen=True)
+class _Format:
+    """The constants of one float format."""
+
+    float_type: Any  # np.float64 or np.float32
+    int_type: Any  # the integer type of the same width
+    mantissa_bits: int  # 52 or 23
+    bias: int  # exponent bias, 1023 or 127
+    sqrt2_bits: int  # the bit pattern of √2
+    ln2_hi: float  # Cody-Waite split of ln 2: ln2_hi has trailing zero bits, so k·ln2_hi
+    ln2_lo: float  # is exact for every exponent k that occurs
+    exp_cut: float  # exp(x) for x below this is flushed to 0 (its result would be subnormal)
+    exp_degree: int  # Taylor degree of e^r on |r| ≤ ln 2 / 2 (error below half an ulp)
+    log_terms: int  # terms of the series 2 atanh(f) = 2 Σ f^(2j+1)/(2j+1), |f| ≤ 0.172
+
+
+_FORMATS = (
+    _Format(
+        np.float64,
+        np.int64,
+        52,
+        1023,
+        0x3FF6A09E667F3BCD,
+        6.93147180369123816490e-01,
+        1.90821492927058770002e-10,
+        -708.0,
+        13,
+        11,
+    ),
+    _Format(np.float32, np.int32, 23, 127, 0x3FB504F3, 0.693359375, -2.12194440e-4, -87.0, 7, 6),
+)
+
+if numba is not None:
+    from numba import types
+
+    # Contraction (fused multiply-add) only: reassociation would undo the exact split of
+    # the argument reduction. NumPy's error model: no zero-division branch in the loops.
+    _options: Any = {"fastmath": {"contract"}, "nogil": True, "error_model": "numpy"}
+
+    def _exp_impl(f: _Format) -> Any:
+        real, integer = f.float_type, f.int_type
+        cut, log2e, half = real(f.exp_cut), real(1.4426950408889634), real(0.5)
+        ln2_hi, ln2_lo = real(f.ln2_hi), real(f.ln2_lo)
+        # 1/j! from the highest degree down, for Horner's rule.
+        taylor = tuple(real(1 / math.factorial(j)) for j in range(f.exp_degree, -1, -1))
+        bias, shift, zero = integer(f.bias), integer(f.mantissa_bits), integer(0)
+
+        def impl(x: Any, out: Any, scratch: Any) -> None:  # pragma: no cover
+            bits = scratch.view(integer)
+            for i in range(x.shape[0]):
+                xi = max(x[i], cut)
+                k = np.floor(xi * log2e + half)
+                r = (xi - k * ln2_hi) - k * ln2_lo
+                p = taylor[0]
+                for c in taylor[1:]:
+                    p = p * r + c
+                # The scale 2^k, or 0 (all bits clear) below the cut.
+                scale = (integer(k) + bias) << shift
+                bits[i] = scale if x[i] >= cut else zero
+                out[i] = p
+            for i in range(x.shape[0]):
+                out[i] *= scratch[i]
+
+        return impl
+
+    def _log_impl(f: _Format) -> Any:
+        real, integer = f.float_type, f.int_type
+        shift, bias = integer(f.mantissa_bits), integer(f.bias)
+        fraction = integer((1 << f.mantissa_bits) - 1)
+        one_bits, one, two = integer(f.bias << f.mantissa_bits), real(1.0), real(2.0)
+        half_step, sqrt2 = integer(1 << f.mantissa_bits), integer(f.sqrt2_bits)
+        ln2_hi, ln2_lo = real(f.ln2_hi), real(f.ln2_lo)
+        # 1/(2j + 1) for j = terms−1 .. 1, for Horner's rule in f².
+        odd = tuple(real(1 / (2 * j + 1)) for j in range(f.log_terms - 1, 0, -1))
+
+        def impl(x: Any, out: Any, scratch: Any) -> None:  # pragma: no cover
+            bits = scratch.view(integer)
+            xb = x.view(integer)
+            for i in range(x.shape[0]):
+                # x = 2^e · m, m in [1, 2); then m in [√2/2, √2] by moving one factor 2.
+                b = xb[i]
+                e = (b >> shift) - bias
+                m = (b & fraction) | one_bits
+                high = m > sqrt2
+                bits[i] = m - half_step if high else m
+                out[i] = real(e + integer(1) if high else e)
+            for i in range(x.shape[0]):
+                m = scratch[i]
+                f = (m - one) / (m + one)
+                s = f * f
+                p = odd[0]
+                for c in odd[1:]:
+                    p = p * s + c
+                e = out[i]
+                out[i] = e * ln2_hi + (two * f + (two * f * s * p + e * ln2_lo))
+
+        return impl
+
+    _EXP = {f.float_type: _exp_impl(f) for f in _FORMATS}
+    _LOG = {f.float_type: _log_impl(f) for f in _FORMATS}
+
+    def _pick(x: Any, impls: dict[Any, Any]) -> Any:
+        if isinstance(x, types.Array) and x.dtype in (types.float64, types.float32):
+            return impls[np.float64 if x.dtype == types.float64 else np.float32]
+        return None
+
+    @overload(exp_array, jit_options=_options)
+    def _exp_overload(x: Any, out: Any, scratch: Any) -> Any:
+        return _pick(x, _EXP)
+
+    @overload(log_array, jit_options=_options)
+    def _log_overload(x: Any, out: Any, scratch: Any) -> Any:
+        return _pick(x, _LOG)
