@@ -233,3 +233,50 @@ def test_vectorised_exp_and_log_agree_with_the_c_library(dtype):
     exact = np.log(y.astype(np.float64))
     assert _ulps(out, exact, dtype).max() <= 2.5
     assert out[-len(y) + 200_000 * 2] == 0.0  # log 1 exactly
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_policy_check_kernel_agrees_with_the_tensor_checks(dtype, reference):
+    rng = np.random.default_rng(8)
+    m = random_dense_mdp(rng, 10, 3, gamma=0.9, branching=3, n_terminal=2, disallow=0.3)
+    mdp = to_tabular(m, horizon=4, dtype=dtype)
+    good = rng.random((4, m.S, m.A)) * m.allowed
+    good /= good.sum(-1, keepdims=True)
+    live = np.flatnonzero(~m.terminal)
+    cases = {"valid": good, "stationary": good[0]}
+    for name, value in [("nan", np.nan), ("inf", np.inf), ("negative", -0.1), ("sum", 0.3)]:
+        p = good.copy()
+        p[2, live[3], np.flatnonzero(m.allowed[live[3]])[0]] += value
+        cases[name] = p
+    p = good.copy()
+    s = next(s for s in live if not m.allowed[s].all())
+    p[1, s, np.flatnonzero(~m.allowed[s])[0]] = 1e-3  # mass on a disallowed action
+    p[1, s] /= p[1, s].sum()
+    cases["disallowed"] = p
+    p = good.copy()
+    p[:, m.terminal] = np.nan  # rows of terminal states are not used
+    cases["terminal rows"] = p
+
+    def passes(policy):
+        try:
+            mdp.check_policy(policy)
+        except ValueError:
+            return False
+        return True
+
+    for name, value in cases.items():
+        policy = torch.tensor(value, dtype=dtype)
+        fast = kernels.valid_policy(mdp, policy, 1e-5)
+        with reference:
+            assert kernels.valid_policy(mdp, policy, 1e-5) is None
+            expected = passes(policy)
+        assert fast is expected, name
+        assert passes(policy) is expected, name  # and check_policy with the kernel
+    valid = [
+        n for n, v in cases.items() if kernels.valid_policy(mdp, torch.tensor(v, dtype=dtype), 1e-5)
+    ]
+    assert valid == [
+        "valid",
+        "stationary",
+        "terminal rows",
+    ]

@@ -46,15 +46,24 @@ def test_discounted_visitation_equals_linear_solve(case, method):
         assert float(d.sum()) == pytest.approx(1 / (1 - case["gamma"]), rel=1e-9)
 
 
+@pytest.mark.parametrize("kernels", ["numba", "torch"])
 @pytest.mark.parametrize("gamma", [1.0, 0.9])
-def test_finite_horizon_visitation_equals_loop_forward_pass(gamma):
+def test_finite_horizon_visitation_equals_loop_forward_pass(gamma, kernels, monkeypatch):
+    monkeypatch.setenv("TORCH_IRL_KERNELS", kernels)
     H = 7
     rng = np.random.default_rng(11)
     m = random_dense_mdp(rng, 6, 3, gamma=gamma, n_terminal=1, disallow=0.2)
     pi_t = _random_policy(rng, m.allowed, H)
     mdp = to_tabular(m, horizon=H)
     d = state_visitation(mdp, torch.tensor(pi_t))
-    np.testing.assert_allclose(as_numpy(d), finite_visitation_loops(m, pi_t, H), atol=1e-12)
+    expected = finite_visitation_loops(m, pi_t, H)
+    np.testing.assert_allclose(as_numpy(d), expected, atol=1e-12)
+    # The rows of terminal states are not used: anything there gives the same answer.
+    junk = pi_t.copy()
+    junk[:, m.terminal] = np.nan
+    np.testing.assert_allclose(
+        as_numpy(state_visitation(mdp, torch.tensor(junk))), expected, atol=1e-12
+    )
     # A stationary policy is the same as repeating it over time.
     pi = pi_t[0]
     d_stat = state_visitation(mdp, torch.tensor(pi))

@@ -14,7 +14,12 @@ temporaries:
 - :class:`OccupancyOperator`: u ← b + γ P_πᵀ u for a fixed policy, the weights π·P formed
   once per solve, again with the norms;
 - :func:`backward_induction` and :func:`finite_occupancy`: a finite horizon's H soft
-  backups and its H-step forward recursion, each in one call.
+  backups and its H-step forward recursion, each in one call (the recursion can take
+  log π and exponentiate it as it goes);
+- :func:`valid_policy`: the row checks of ``TabularMDP.check_policy`` in one pass.
+
+The exponentials and logarithms run as vectorised loops (``torch_irl.vecmath``), and the
+loops over the K successors of a pair are unrolled (K is a compile-time constant).
 
 Each function falls back to the plain torch expression (the reference, differentiable by
 autograd) when the tensors are not on the CPU, when autograd must see the operation, when
@@ -55,6 +60,7 @@ __all__ = [
     "log_softmax_backward",
     "push",
     "soft_sweep",
+    "valid_policy",
 ]
 
 
@@ -95,6 +101,18 @@ if numba is not None:
     _jit = numba.njit(
         parallel=True, cache=True, nogil=True, fastmath={"reassoc", "contract", "afn"}
     )
+
+    @numba.njit(cache=True, nogil=True)
+    def _buffers(n_states: Any, n_actions: Any, dtype: Any) -> Any:  # pragma: no cover
+        # Scratch for the kernels' vectorised passes, allocated once per call: three
+        # (S·A,) buffers and three (S,) rows; each chunk works on its own part.
+        n = n_states * n_actions
+        return (
+            np.empty(n, dtype),
+            np.empty(n, dtype),
+            np.empty(n, dtype),
+            np.empty((3, n_states), dtype),
+        )
 
     @_jit
     def _expected_next(
@@ -144,16 +162,15 @@ if numba is not None:
         n_chunks = (n_states + chunk - 1) // chunk
         deltas = np.zeros(n_chunks)
         sizes = np.zeros(n_chunks)
+        # Per chunk: the scaled advantages (q − max q)/τ of its states, their exponentials
+        # and the logarithms of the sums, each as one vectorised pass over the chunk's part
+        # of these buffers.
+        x_all, e_all, scratch_all, by_state = _buffers(n_states, n_actions, v.dtype)
         for c in prange(n_chunks):
             lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
-            # Per chunk: the scaled advantages (q − max q)/τ of its states, their
-            # exponentials and the logarithms of the sums, each as one vectorised pass.
-            x = np.empty((hi - lo) * n_actions, v.dtype)
-            e = np.empty_like(x)
-            scratch = np.empty_like(x)
-            best = np.empty(hi - lo, v.dtype)
-            total = np.empty(hi - lo, v.dtype)
-            log_total = np.empty_like(total)
+            x, e = x_all[lo * n_actions : hi * n_actions], e_all[lo * n_actions : hi * n_actions]
+            scratch = scratch_all[lo * n_actions : hi * n_actions]
+            best, total, log_total = by_state[0, lo:hi], by_state[1, lo:hi], by_state[2, lo:hi]
             for s in range(lo, hi):
                 j = (s - lo) * n_actions
                 for a in range(n_actions):
@@ -253,29 +270,32 @@ if numba is not None:
         horizon, n_states, n_actions = q_out.shape
         k_max = len(k_axis)
         n_chunks = (n_states + chunk - 1) // chunk
+        # As in _soft_sweep: x holds (q − max q)/τ, e its exponentials.
+        x_all, e_all, scratch_all, by_state = _buffers(n_states, n_actions, values.dtype)
+        zeros = np.zeros(n_states, values.dtype)
         for t in range(horizon - 1, -1, -1):
             for c in prange(n_chunks):
                 lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
-                # As in _soft_sweep: x holds (q − max q)/τ, e its exponentials.
-                x = np.empty((hi - lo) * n_actions, values.dtype)
-                e = np.empty_like(x)
-                scratch = np.empty_like(x)
-                total = np.empty(hi - lo, values.dtype)
-                log_total = np.empty_like(total)
+                x = x_all[lo * n_actions : hi * n_actions]
+                e = e_all[lo * n_actions : hi * n_actions]
+                scratch = scratch_all[lo * n_actions : hi * n_actions]
+                total, log_total = by_state[0, lo:hi], by_state[1, lo:hi]
+                # V_H = 0: the last step's backup reads the zero row instead.
+                v_next = values[t + 1] if t + 1 < horizon else zeros
+                q_t = q_out[t]
                 for s in range(lo, hi):
                     j = (s - lo) * n_actions
                     for a in range(n_actions):
                         acc = zero
-                        if t + 1 < horizon:
-                            for k in range(k_max):
-                                acc += p[s, a, k] * values[t + 1, ns[s, a, k]]
-                        q_out[t, s, a] = r[s, a] + gamma * acc
-                    best = q_out[t, s, 0]
+                        for k in range(k_max):
+                            acc += p[s, a, k] * v_next[ns[s, a, k]]
+                        q_t[s, a] = r[s, a] + gamma * acc
+                    best = q_t[s, 0]
                     for a in range(1, n_actions):
-                        best = max(best, q_out[t, s, a])
+                        best = max(best, q_t[s, a])
                     values[t, s] = best
                     for a in range(n_actions):
-                        x[j + a] = (q_out[t, s, a] - best) * inv_tau
+                        x[j + a] = (q_t[s, a] - best) * inv_tau
                 exp_array(x, e, scratch)
                 for i in range(hi - lo):
                     acc = zero
@@ -308,6 +328,7 @@ if numba is not None:
         src: Any,
         pt: Any,
         policy: Any,
+        is_log: Any,
         state_source: Any,
         action_source: Any,
         gamma: Any,
@@ -316,20 +337,30 @@ if numba is not None:
         states: Any,
         pairs: Any,
     ) -> None:  # pragma: no cover
-        # policy (H or 1, S, A); action_source (H or 0, S, A); states (S,), pairs (S, A).
+        # policy (H or 1, S, A), or log π where is_log (exponentiated chunk by chunk);
+        # action_source (H or 0, S, A); states (S,), pairs (S, A).
         horizon = state_source.shape[0]
         n_states, n_actions = pairs.shape
         n_chunks = (n_states + chunk - 1) // chunk
         carry = np.zeros(n_states, states.dtype)
         mass = np.zeros(n_states * n_actions, states.dtype)
+        e_all, scratch_all, _, _ = _buffers(n_states, n_actions, states.dtype)
         for t in range(horizon):
             tp = t if policy.shape[0] > 1 else 0
             for c in prange(n_chunks):
-                for s in range(c * chunk, min(n_states, (c + 1) * chunk)):
-                    u = zero if terminal[s] else state_source[t, s] + carry[s]
+                lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
+                pi = policy[tp, lo:hi].reshape(-1)
+                if is_log:
+                    e = e_all[lo * n_actions : hi * n_actions]
+                    exp_array(pi, e, scratch_all[lo * n_actions : hi * n_actions])
+                    pi = e
+                for s in range(lo, hi):
+                    live = not terminal[s]
+                    u = state_source[t, s] + carry[s] if live else zero
                     states[s] += u
+                    j = (s - lo) * n_actions
                     for a in range(n_actions):
-                        m = policy[tp, s, a] * u
+                        m = pi[j + a] * u if live else zero  # (terminal rows: never read)
                         if action_source.shape[0] > 0:
                             m += action_source[t, s, a]
                         mass[s * n_actions + a] = m
@@ -385,6 +416,29 @@ if numba is not None:
                 j = (i - lo) * width
                 for a in range(width):
                     out[i, a] = (g[i, a] - e[j + a] * total) * inv_tau
+
+    @_jit
+    def _valid_policy_rows(
+        chunk: Any, policy: Any, allowed: Any, terminal: Any, atol: Any
+    ) -> Any:  # pragma: no cover
+        # Whether every row of policy (T, S, A) at a non-terminal state is finite,
+        # non-negative, sums to 1 within atol and puts no mass on a disallowed action.
+        n_steps, n_states, width = policy.shape
+        n_chunks = (n_states + chunk - 1) // chunk
+        ok = np.ones(n_chunks, np.bool_)
+        for c in prange(n_chunks):
+            good = True
+            for t in range(n_steps):
+                for s in range(c * chunk, min(n_states, (c + 1) * chunk)):
+                    row = True
+                    total = 0.0
+                    for a in range(width):
+                        x = policy[t, s, a]
+                        row &= (x >= 0) & (x < np.inf) & (allowed[s, a] | (x == 0))
+                        total += x
+                    good &= (row & (abs(total - 1.0) <= atol)) | terminal[s]
+            ok[c] = good
+        return ok.all()
 
 
 # ------------------------------------------------------------------ the cached layout
@@ -594,9 +648,11 @@ def finite_occupancy(
     policy: torch.Tensor,
     state_source: torch.Tensor,
     action_source: torch.Tensor | None,
+    log: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor] | None:
     """The finite-horizon forward recursion of ``torch_irl.planning.visitation`` in one
-    call: (Σ_t u_t, Σ_t (π_t u_t + c_t)); None where the kernels do not apply."""
+    call: (Σ_t u_t, Σ_t (π_t u_t + c_t)); None where the kernels do not apply. With
+    ``log``, ``policy`` holds log π and is exponentiated inside the kernel."""
     tensors = [policy, state_source, mdp.prob] + ([] if action_source is None else [action_source])
     if not (enabled(*tensors) and _fits(mdp)) or any(t.dtype != mdp.dtype for t in tensors):
         return None
@@ -617,6 +673,7 @@ def finite_occupancy(
         layout.src_pair,
         layout.prob_t,
         _np(pi),
+        log,
         _np(state_source),
         c,
         scalar(mdp.discount),
@@ -649,6 +706,20 @@ class _LogSoftmax(torch.autograd.Function):
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
         (y,) = ctx.saved_tensors
         return _log_softmax_vjp(y, grad, ctx.temperature), None
+
+
+def valid_policy(mdp: TabularMDP, policy: torch.Tensor, atol: float) -> bool | None:
+    """Whether ``policy`` ((S, A) or (H, S, A), the MDP's dtype) passes the row checks of
+    ``TabularMDP.check_policy`` (in one pass instead of a dozen tensor operations); None
+    where the kernels do not apply."""
+    if not enabled(policy) or policy.dtype not in (torch.float32, torch.float64):
+        return None
+    _threads()
+    rows = _np(policy).reshape(-1, mdp.n_states, mdp.n_actions)
+    valid = _valid_policy_rows(
+        _chunk(mdp.n_states), rows, _np(mdp.allowed), _np(mdp.terminal), float(atol)
+    )
+    return bool(valid)
 
 
 def _log_softmax_vjp(y: torch.Tensor, grad: torch.Tensor, temperature: float) -> torch.Tensor:

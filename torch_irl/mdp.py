@@ -471,6 +471,8 @@ class TabularMDP:
         elif tuple(policy.shape) != sa:
             raise ValueError(f"policy must have shape (S, A) = {sa}, got {tuple(policy.shape)}")
         p = policy.detach()
+        if kernels.valid_policy(self, p, PROB_ATOL):
+            return policy  # (the checks below find what is wrong, and say it)
         live = ~self.terminal
         bad = (~torch.isfinite(p) | (p < 0)).any(-1) & live
         if bool(bad.any()):

@@ -14,9 +14,10 @@ arithmetic that LLVM turns into SIMD instructions, over whole buffers:
   series.
 
 The results lie within 1.5 (exp) and 2.5 (log) units in the last place of the exact value
-(``tests/test_kernels.py`` checks 400,000 points of each against a float64 oracle). ``exp_array`` flushes results below exp(−708) (float64) or
-exp(−87) (float32), about 10⁻³⁰⁷ and 10⁻³⁸, to zero, and exp(−∞) is 0; its arguments must
-lie below 709 (float64) or 88 (float32). ``log_array`` takes positive normal numbers only.
+(``tests/test_kernels.py`` checks 400,000 points of each against a float64 oracle).
+``exp_array`` flushes results below exp(−708) (float64) or exp(−87) (float32), about
+10⁻³⁰⁷ and 10⁻³⁸, to zero, and exp(−∞) is 0; its arguments must lie below 709 (float64)
+or 88 (float32). ``log_array`` takes positive normal numbers only.
 Each function takes a scratch buffer of x's dtype and at least x's length (it holds bit
 patterns), so that the kernels calling them allocate nothing per element. ``out`` may be
 ``x``, but should not be: the compiler vectorises a loop only after a run-time check that

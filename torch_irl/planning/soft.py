@@ -125,7 +125,8 @@ class _SoftFixedPoint(torch.autograd.Function):
     ) -> tuple[Any, ...]:
         (log_pi,) = ctx.saved_tensors
         mdp: TabularMDP = ctx.mdp
-        pi, grad_v, grad_q = _cotangents(mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi)
+        grad_v, grad_q = _cotangents(mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi)
+        pi = torch.where(mdp.decides, log_pi.exp(), torch.zeros_like(log_pi))
         # info["warm_adjoint"] is a warm start for the adjoint solve (SoftValueIteration's);
         # the solution goes to info["adjoint"], so that a second backward pass through the
         # same graph starts from the same point and gives the same result.
@@ -173,8 +174,8 @@ class _SoftBackwardInduction(torch.autograd.Function):
     ) -> tuple[Any, ...]:
         (log_pi,) = ctx.saved_tensors
         mdp: TabularMDP = ctx.mdp
-        pi, grad_v, grad_q = _cotangents(mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi)
-        _, pairs = finite_occupancy(mdp, pi, grad_v, grad_q)
+        grad_v, grad_q = _cotangents(mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi)
+        _, pairs = finite_occupancy(mdp, log_pi, grad_v, grad_q, log=True)
         return pairs, None, None
 
 
@@ -185,11 +186,10 @@ def _cotangents(
     grad_v: Tensor | None,
     grad_q: Tensor | None,
     grad_log_pi: Tensor | None,
-) -> tuple[Tensor, Tensor, Tensor | None]:
-    """(π, V̄, Q̄) for the backward passes: π from the saved log π (zero where nothing is
-    decided), the cotangent of log π folded into Q̄ (∂ log π/∂Q = (I − π)/τ row by row), a
-    missing V̄ as zeros and a missing Q̄ as None (no action source)."""
-    pi = torch.where(mdp.decides, log_pi.exp(), torch.zeros_like(log_pi))
+) -> tuple[Tensor, Tensor | None]:
+    """(V̄, Q̄) for the backward passes: the cotangent of log π folded into Q̄
+    (∂ log π/∂Q = (I − π)/τ row by row), a missing V̄ as zeros and a missing Q̄ as None
+    (no action source)."""
     if grad_log_pi is not None:
         # Rows where log π is −inf (disallowed) carry no cotangent.
         g = torch.where(torch.isfinite(log_pi), grad_log_pi, torch.zeros_like(grad_log_pi))
@@ -197,7 +197,7 @@ def _cotangents(
         grad_q = g if grad_q is None else grad_q + g
     if grad_v is None:
         grad_v = torch.zeros(log_pi.shape[:-1], dtype=log_pi.dtype, device=log_pi.device)
-    return pi, grad_v, None if grad_q is None else _action_cotangent(mdp, grad_q)
+    return grad_v, None if grad_q is None else _action_cotangent(mdp, grad_q)
 
 
 def soft_value_iteration(

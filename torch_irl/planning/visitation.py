@@ -80,6 +80,8 @@ def finite_occupancy(
     policy: torch.Tensor,
     state_source: torch.Tensor,
     action_source: torch.Tensor | None = None,
+    *,
+    log: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The forward recursion over t = 0..H-1 with sources injected at each step.
 
@@ -88,17 +90,26 @@ def finite_occupancy(
 
     Args:
         mdp: the MDP (with a horizon H).
-        policy: (H, S, A) or (S, A) policy, zero on disallowed actions.
+        policy: (H, S, A) or (S, A) policy, zero on disallowed actions; the rows of
+            terminal states are not used (they may hold anything).
         state_source: (H, S) mass injected at the states at each step.
         action_source: optional (H, S, A) mass injected at the state-action pairs.
+        log: ``policy`` holds log π instead (−inf on disallowed actions; the rows of
+            terminal states are never used), as the planners return it: the kernels then
+            exponentiate it as they go, without an (H, S, A) temporary.
 
     Returns:
         (Σ_t u_t (S,), Σ_t (π_t u_t + c_t) (S, A)).
     """
     assert mdp.horizon is not None  # callers check
-    fused = kernels.finite_occupancy(mdp, policy, state_source, action_source)
+    if log and policy.ndim == 2:  # one (S, A) exponential, not one per step
+        policy, log = policy.exp(), False
+    fused = kernels.finite_occupancy(mdp, policy, state_source, action_source, log)
     if fused is not None:
         return fused
+    policy = policy.exp() if log else policy
+    if mdp.has_terminal:
+        policy = torch.where(mdp.terminal[:, None], torch.zeros_like(policy), policy)
     carry = torch.zeros(mdp.n_states, dtype=state_source.dtype, device=state_source.device)
     states = torch.zeros_like(carry)
     pairs = torch.zeros(mdp.n_states, mdp.n_actions, dtype=carry.dtype, device=carry.device)
@@ -151,7 +162,6 @@ def state_visitation(
     policy = mdp.check_policy(policy)
     exact = use_exact(mdp, method)  # validates method
     p0 = mdp.initial if initial is None else mdp.check_distribution(initial)
-    policy = torch.where(mdp.decides, policy, torch.zeros_like(policy))
 
     if mdp.horizon is not None:
         sources = torch.zeros(mdp.horizon, mdp.n_states, dtype=mdp.dtype, device=mdp.device)
@@ -160,6 +170,7 @@ def state_visitation(
         return pairs if state_action else states
     if policy.ndim == 3:
         raise ValueError("a time-indexed policy needs a finite horizon")
+    policy = torch.where(mdp.decides, policy, torch.zeros_like(policy))
 
     if exact:
         eye = torch.eye(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
