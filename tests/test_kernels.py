@@ -96,8 +96,12 @@ def test_occupancy_operator_equals_the_transposed_policy_matrix(dtype):
     ],
     ids=["random", "gridworld"],
 )
-def test_planning_and_gradient_equal_the_torch_reference(world, reference):
+@pytest.mark.parametrize("unrolled", [False, True], ids=["any K", "unrolled K"])
+def test_planning_and_gradient_equal_the_torch_reference(world, unrolled, reference, monkeypatch):
+    # Kernels compiled for the table's K (large tables) and for any K (small ones).
+    monkeypatch.setattr(kernels, "_UNROLL_MIN_ENTRIES", 0 if unrolled else 2**62)
     mdp = world()
+    assert isinstance(kernels._layout(mdp).k_axis, tuple) is unrolled
     gen = torch.Generator().manual_seed(0)
     reward = torch.randn(mdp.n_states, mdp.n_actions, generator=gen, dtype=mdp.dtype)
 
@@ -162,7 +166,9 @@ def test_macro_cell_features_partition_the_grid():
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_finite_horizon_kernels_equal_the_torch_reference(dtype, reference):
+@pytest.mark.parametrize("unrolled", [False, True], ids=["any K", "unrolled K"])
+def test_finite_horizon_kernels_equal_the_torch_reference(dtype, unrolled, reference, monkeypatch):
+    monkeypatch.setattr(kernels, "_UNROLL_MIN_ENTRIES", 0 if unrolled else 2**62)
     rng = np.random.default_rng(6)
     m = random_dense_mdp(rng, 12, 3, gamma=0.95, branching=4, n_terminal=2, disallow=0.3)
     mdp = to_tabular(m, horizon=7, dtype=dtype)

@@ -447,9 +447,7 @@ class _Layout:
     """The table in the kernels' layout: int32 rows and its transpose (CSR by successor)."""
 
     next_state: np.ndarray  # (S, A, K) int32
-    # K zeros: the length of a tuple is a constant when Numba compiles a kernel, so the
-    # loops over the successors are unrolled (twice as fast as a loop bounded at run time).
-    k_axis: tuple[int, ...]
+    k_axis: tuple[int, ...] | np.ndarray  # K zeros (see _k_axis)
     prob: np.ndarray  # (S, A, K)
     indptr: np.ndarray  # (S + 1,) int64: incoming entries of state t are indptr[t]:indptr[t+1]
     src_pair: np.ndarray  # (nnz,) int32: s·A + a of each incoming entry
@@ -463,6 +461,21 @@ class _Layout:
     # weight_owner[0] (allocated on first use).
     weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
     weight_owner: list[Any] = field(default_factory=lambda: [None])
+
+
+#: Tables of at least this many entries get kernels compiled for their K (see _k_axis).
+_UNROLL_MIN_ENTRIES = 2**16
+
+
+def _k_axis(mdp: TabularMDP) -> tuple[int, ...] | np.ndarray:
+    """The successor axis as the kernels take it, K zeros: for a large table a tuple, whose
+    length is a constant when Numba compiles, so the loops over the successors are unrolled
+    (E[V(s')] at 10⁶ states takes 16-19 ms instead of 31-33 ms); for a small one an array,
+    whose length is read at run time, so that one compiled kernel serves every K (each K
+    costs a few seconds of compilation once)."""
+    if mdp.next_state.numel() >= _UNROLL_MIN_ENTRIES:
+        return (0,) * mdp.n_successors
+    return np.zeros(mdp.n_successors, np.int8)
 
 
 def _layout(mdp: TabularMDP) -> _Layout:
@@ -487,7 +500,7 @@ def _layout(mdp: TabularMDP) -> _Layout:
     term_ptr = torch.searchsorted(term_idx, bounds)
     layout = _Layout(
         next_state=_np(next_state),
-        k_axis=(0,) * mdp.n_successors,
+        k_axis=_k_axis(mdp),
         prob=_np(mdp.prob),
         indptr=_np(indptr),
         src_pair=_np(src_pair),
