@@ -12,8 +12,9 @@ reward, in float64:
    is subtracted before comparing).
 2. A MaxEnt IRL fit: `MaxEntIRL` (soft planner, one-hot linear reward, Adam) against
    `MCEIRL` (a linear reward net on one-hot observations, Adam), the same number of steps,
-   each given the exact expert occupancy in its own convention; time per step, and each
-   side's final visitation gap.
+   each given the exact expert occupancy in its own convention; time per step (the fits
+   alternate in rounds, and each side's median round counts), and each side's final
+   visitation gap.
 
 imitation is not a dependency of torch_irl: install it in a separate environment, as
 benchmarks/requirements-imitation.txt says, then
@@ -91,7 +92,10 @@ def planner(side: int, repeats: int) -> dict[str, float]:
     }
 
 
-def fit(side: int, steps: int, lr: float) -> dict[str, float]:
+def fit(side: int, steps: int, lr: float, rounds: int) -> dict[str, float]:
+    """Both fits, ``steps`` steps each, timed in alternating rounds of steps/rounds steps
+    (so that a slow spell of a shared machine falls on both sides); the time per step is
+    each side's median over the rounds."""
     w = world(side)
     mdp = w.mdp
     true = torch.randn(mdp.n_states, generator=torch.Generator().manual_seed(1)).double()
@@ -99,15 +103,11 @@ def fit(side: int, steps: int, lr: float) -> dict[str, float]:
 
     expert = soft_value_iteration(mdp, true).policy
     ours_mu = state_visitation(mdp, expert)
-    cfg = MaxEntConfig(optimizer="adam", lr=lr, max_steps=steps, tol=0.0)
+    cfg = MaxEntConfig(optimizer="adam", lr=lr, max_steps=steps + 2, tol=0.0)
     model = LinearReward(mdp.n_states)
     demos = ExpertVisitation(visitation=ours_mu, start=mdp.initial)
     trainer = MaxEntIRL(mdp, w.features, model, demos, config=cfg)
     trainer.fit(steps=2)  # warm up (compilation)
-    start = time.perf_counter()
-    result = trainer.fit()
-    ours_step = (time.perf_counter() - start) / (steps - 2)
-    ours_gap = result.history[-1]["irl/visitation_gap_linf"]
 
     _, peer_mu = mce_irl.mce_occupancy_measures(env, reward=true.numpy())
     torch.manual_seed(0)
@@ -124,19 +124,33 @@ def fit(side: int, steps: int, lr: float) -> dict[str, float]:
         grad_l2_eps=0.0,
         log_interval=None,
     )
-    start = time.perf_counter()
-    visitation = peer.train(max_iter=steps)
-    peer_step = (time.perf_counter() - start) / steps
-    peer_gap = float(np.abs(visitation - peer_mu).max())
+    # MCEIRL.train's loop body, one step (train also plans once more when it returns).
+    observations = torch.as_tensor(env.observation_matrix, dtype=net.dtype)
+
+    per_round = steps // rounds
+    ours_times, peer_times = [], []
+    for _ in range(rounds):
+        start = time.perf_counter()
+        trainer.fit(steps=per_round)
+        ours_times.append((time.perf_counter() - start) / per_round)
+        start = time.perf_counter()
+        for _ in range(per_round):
+            _, visitation = peer._train_step(observations)
+        peer_times.append((time.perf_counter() - start) / per_round)
+    ours_step, peer_step = float(np.median(ours_times)), float(np.median(peer_times))
     return {
         "side": side,
         "states": mdp.n_states,
-        "steps": steps,
+        "steps": per_round * rounds,
+        "rounds": rounds,
         "torch_irl_step_s": ours_step,
         "imitation_step_s": peer_step,
+        "torch_irl_round_step_s": ours_times,
+        "imitation_round_step_s": peer_times,
         "speedup": peer_step / ours_step,
-        "torch_irl_final_gap_linf": ours_gap,
-        "imitation_final_gap_linf": peer_gap,
+        "round_speedups": [p / o for p, o in zip(peer_times, ours_times, strict=True)],
+        "torch_irl_final_gap_linf": trainer.history[-1]["irl/visitation_gap_linf"],
+        "imitation_final_gap_linf": float(np.abs(visitation - peer_mu).max()),
     }
 
 
@@ -145,6 +159,7 @@ def main() -> None:
     parser.add_argument("--sides", type=int, nargs="+", default=[64, 128])
     parser.add_argument("--fit-side", type=int, default=32)
     parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--rounds", type=int, default=5, help="alternating rounds of the fits")
     parser.add_argument("--lr", type=float, default=0.05)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
@@ -165,13 +180,14 @@ def main() -> None:
             f"{row['max_value_difference']:.1e}, {row['max_visitation_difference']:.1e} |",
             flush=True,
         )
-    row = fit(args.fit_side, args.steps, args.lr)
+    row = fit(args.fit_side, args.steps, args.lr, args.rounds)
     print(f"\nMaxEnt fit, {args.fit_side}×{args.fit_side}, {args.steps} Adam steps (lr {args.lr})")
     print("| | s/step | final visitation gap (L∞) |")
     print("|---|---:|---:|")
     print(f"| torch_irl | {row['torch_irl_step_s']:.4f} | {row['torch_irl_final_gap_linf']:.2e} |")
     print(f"| imitation | {row['imitation_step_s']:.4f} | {row['imitation_final_gap_linf']:.2e} |")
-    print(f"speed-up per step: {row['speedup']:.0f}×")
+    spread = ", ".join(f"{x:.0f}" for x in row["round_speedups"])
+    print(f"speed-up per step: {row['speedup']:.0f}× (rounds: {spread})")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"versions": versions, "planner": plans, "fit": row}, f)

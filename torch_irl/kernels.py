@@ -104,8 +104,10 @@ if numba is not None:
 
     @numba.njit(cache=True, nogil=True)
     def _buffers(n_states: Any, n_actions: Any, dtype: Any) -> Any:  # pragma: no cover
-        # Scratch for the kernels' vectorised passes, allocated once per call: three
-        # (S·A,) buffers and three (S,) rows; each chunk works on its own part.
+        # Scratch for the vectorised passes over n_states states: three (n·A,) buffers and
+        # three (n,) rows. The finite-horizon kernels take one set per call (each chunk
+        # works on its part, H times over); a sweep takes one per chunk, since a fresh
+        # (S·A,) set on every sweep would cost its page faults (3 × 40 MB at 10⁶ states).
         n = n_states * n_actions
         return (
             np.empty(n, dtype),
@@ -162,15 +164,12 @@ if numba is not None:
         n_chunks = (n_states + chunk - 1) // chunk
         deltas = np.zeros(n_chunks)
         sizes = np.zeros(n_chunks)
-        # Per chunk: the scaled advantages (q − max q)/τ of its states, their exponentials
-        # and the logarithms of the sums, each as one vectorised pass over the chunk's part
-        # of these buffers.
-        x_all, e_all, scratch_all, by_state = _buffers(n_states, n_actions, v.dtype)
         for c in prange(n_chunks):
             lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
-            x, e = x_all[lo * n_actions : hi * n_actions], e_all[lo * n_actions : hi * n_actions]
-            scratch = scratch_all[lo * n_actions : hi * n_actions]
-            best, total, log_total = by_state[0, lo:hi], by_state[1, lo:hi], by_state[2, lo:hi]
+            # The scaled advantages (q − max q)/τ of the chunk's states, their exponentials
+            # and the logarithms of the sums, each as one vectorised pass.
+            x, e, scratch, by_state = _buffers(hi - lo, n_actions, v.dtype)
+            best, total, log_total = by_state[0], by_state[1], by_state[2]
             for s in range(lo, hi):
                 j = (s - lo) * n_actions
                 for a in range(n_actions):
