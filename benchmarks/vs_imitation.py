@@ -12,9 +12,9 @@ reward, in float64:
    is subtracted before comparing).
 2. A MaxEnt IRL fit: `MaxEntIRL` (soft planner, one-hot linear reward, Adam) against
    `MCEIRL` (a linear reward net on one-hot observations, Adam), the same number of steps,
-   each given the exact expert occupancy in its own convention; time per step (the fits
-   alternate in rounds, and each side's median round counts), and each side's final
-   visitation gap.
+   each given the exact expert occupancy in its own convention; time per step (each fit in
+   a process of its own, the two alternating over --rounds rounds; each side's median
+   round counts), and each side's final visitation gap.
 
 imitation is not a dependency of torch_irl: install it in a separate environment, as
 benchmarks/requirements-imitation.txt says, then
@@ -26,8 +26,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 import time
 from importlib.metadata import version
+from typing import Any
 
 import numpy as np
 import torch
@@ -92,23 +95,25 @@ def planner(side: int, repeats: int) -> dict[str, float]:
     }
 
 
-def fit(side: int, steps: int, lr: float, rounds: int) -> dict[str, float]:
-    """Both fits, ``steps`` steps each, timed in alternating rounds of steps/rounds steps
-    (so that a slow spell of a shared machine falls on both sides); the time per step is
-    each side's median over the rounds."""
+def one_fit(side: int, steps: int, lr: float, who: str) -> dict[str, float]:
+    """One side's fit of ``steps`` steps: seconds per step (torch_irl's first two steps,
+    which compile, untimed; imitation's train() plans once more as it returns, about 1% of
+    its time), and the final visitation gap."""
     w = world(side)
     mdp = w.mdp
     true = torch.randn(mdp.n_states, generator=torch.Generator().manual_seed(1)).double()
+    if who == "torch_irl":
+        expert = soft_value_iteration(mdp, true).policy
+        mu = state_visitation(mdp, expert)
+        cfg = MaxEntConfig(optimizer="adam", lr=lr, max_steps=steps, tol=0.0)
+        demos = ExpertVisitation(visitation=mu, start=mdp.initial)
+        trainer = MaxEntIRL(mdp, w.features, LinearReward(mdp.n_states), demos, config=cfg)
+        trainer.fit(steps=2)  # warm up (compilation); the other steps are timed
+        start = time.perf_counter()
+        result = trainer.fit()
+        seconds = (time.perf_counter() - start) / (steps - 2)
+        return {"step_s": seconds, "final_gap_linf": result.history[-1]["irl/visitation_gap_linf"]}
     env = peer_env(mdp)
-
-    expert = soft_value_iteration(mdp, true).policy
-    ours_mu = state_visitation(mdp, expert)
-    cfg = MaxEntConfig(optimizer="adam", lr=lr, max_steps=steps + 2, tol=0.0)
-    model = LinearReward(mdp.n_states)
-    demos = ExpertVisitation(visitation=ours_mu, start=mdp.initial)
-    trainer = MaxEntIRL(mdp, w.features, model, demos, config=cfg)
-    trainer.fit(steps=2)  # warm up (compilation)
-
     _, peer_mu = mce_irl.mce_occupancy_measures(env, reward=true.numpy())
     torch.manual_seed(0)
     net = reward_nets.BasicRewardNet(
@@ -124,33 +129,39 @@ def fit(side: int, steps: int, lr: float, rounds: int) -> dict[str, float]:
         grad_l2_eps=0.0,
         log_interval=None,
     )
-    # MCEIRL.train's loop body, one step (train also plans once more when it returns).
-    observations = torch.as_tensor(env.observation_matrix, dtype=net.dtype)
+    start = time.perf_counter()
+    visitation = peer.train(max_iter=steps)
+    seconds = (time.perf_counter() - start) / steps
+    return {"step_s": seconds, "final_gap_linf": float(np.abs(visitation - peer_mu).max())}
 
-    per_round = steps // rounds
-    ours_times, peer_times = [], []
+
+def fit(side: int, steps: int, lr: float, rounds: int, threads: int) -> dict[str, Any]:
+    """Both fits in ``rounds`` alternating rounds, each fit in a process of its own (as a
+    user runs it, and so that one side's idle thread pools never slow the other); the time
+    per step is each side's median over the rounds."""
+    runs: dict[str, list[dict[str, float]]] = {"torch_irl": [], "imitation": []}
     for _ in range(rounds):
-        start = time.perf_counter()
-        trainer.fit(steps=per_round)
-        ours_times.append((time.perf_counter() - start) / per_round)
-        start = time.perf_counter()
-        for _ in range(per_round):
-            _, visitation = peer._train_step(observations)
-        peer_times.append((time.perf_counter() - start) / per_round)
-    ours_step, peer_step = float(np.median(ours_times)), float(np.median(peer_times))
+        for who in runs:
+            command = [sys.executable, __file__, "--one-fit", who, "--fit-side", str(side)]
+            command += ["--steps", str(steps), "--lr", str(lr), "--threads", str(threads)]
+            out = subprocess.run(command, check=True, capture_output=True, text=True).stdout
+            runs[who].append(json.loads(out.strip().splitlines()[-1]))
+    ours = [r["step_s"] for r in runs["torch_irl"]]
+    peer = [r["step_s"] for r in runs["imitation"]]
+    ours_step, peer_step = float(np.median(ours)), float(np.median(peer))
     return {
         "side": side,
-        "states": mdp.n_states,
-        "steps": per_round * rounds,
+        "states": side * side,
+        "steps": steps,
         "rounds": rounds,
         "torch_irl_step_s": ours_step,
         "imitation_step_s": peer_step,
-        "torch_irl_round_step_s": ours_times,
-        "imitation_round_step_s": peer_times,
+        "torch_irl_round_step_s": ours,
+        "imitation_round_step_s": peer,
         "speedup": peer_step / ours_step,
-        "round_speedups": [p / o for p, o in zip(peer_times, ours_times, strict=True)],
-        "torch_irl_final_gap_linf": trainer.history[-1]["irl/visitation_gap_linf"],
-        "imitation_final_gap_linf": float(np.abs(visitation - peer_mu).max()),
+        "round_speedups": [p / o for p, o in zip(peer, ours, strict=True)],
+        "torch_irl_final_gap_linf": runs["torch_irl"][-1]["final_gap_linf"],
+        "imitation_final_gap_linf": runs["imitation"][-1]["final_gap_linf"],
     }
 
 
@@ -160,12 +171,16 @@ def main() -> None:
     parser.add_argument("--fit-side", type=int, default=32)
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--rounds", type=int, default=5, help="alternating rounds of the fits")
+    parser.add_argument("--one-fit", choices=["torch_irl", "imitation"], help=argparse.SUPPRESS)
     parser.add_argument("--lr", type=float, default=0.05)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.one_fit:  # a child process: one side's fit
+        print(json.dumps(one_fit(args.fit_side, args.steps, args.lr, args.one_fit)))
+        return
     versions = {p: version(p) for p in ("torch", "imitation", "seals", "numpy")}
     print(", ".join(f"{p} {v}" for p, v in versions.items()), f"{args.threads} threads")
     print(f"| grid | S | torch_irl s | imitation s | speed-up | max diff V, D | (H = {HORIZON})")
@@ -180,7 +195,7 @@ def main() -> None:
             f"{row['max_value_difference']:.1e}, {row['max_visitation_difference']:.1e} |",
             flush=True,
         )
-    row = fit(args.fit_side, args.steps, args.lr, args.rounds)
+    row = fit(args.fit_side, args.steps, args.lr, args.rounds, args.threads)
     print(f"\nMaxEnt fit, {args.fit_side}×{args.fit_side}, {args.steps} Adam steps (lr {args.lr})")
     print("| | s/step | final visitation gap (L∞) |")
     print("|---|---:|---:|")
