@@ -18,8 +18,9 @@ temporaries:
   log π and exponentiate it as it goes);
 - :func:`valid_policy`: the row checks of ``TabularMDP.check_policy`` in one pass.
 
-The exponentials and logarithms run as vectorised loops (``torch_irl.vecmath``), and the
-loops over the K successors of a pair are unrolled (K is a compile-time constant).
+The exponentials and logarithms run as vectorised loops (``torch_irl.vecmath``); for
+tables of 2¹⁶ entries or more the loops over the K successors of a pair are unrolled (the
+kernels are compiled for that K).
 
 Each function falls back to the plain torch expression (the reference, differentiable by
 autograd) when the tensors are not on the CPU, when autograd must see the operation, when
