@@ -34,7 +34,7 @@ from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import policy_iteration, state_visitation, value_iteration
 from torch_irl.plots import convergence_curve
-from torch_irl.trainers.protocol import Logger, StepBudget
+from torch_irl.trainers.protocol import Logger, RewardResult, StepBudget
 
 __all__ = [
     "AbbeelNgConfig",
@@ -118,33 +118,22 @@ class AbbeelNgConfig:
             raise ValueError(f"planner_tol must be positive or None, got {self.planner_tol!r}")
 
 
-@dataclass(frozen=True)
-class AbbeelNgResult:
-    """What :meth:`AbbeelNgProjection.fit` returns.
+@dataclass(frozen=True, kw_only=True)
+class AbbeelNgResult(RewardResult):
+    """What :meth:`AbbeelNgProjection.fit` returns: the fields of :class:`RewardResult`
+    (``reward`` the last reward wᵀφ with ‖w‖₂ = 1, ``policy`` the stationary equivalent of
+    the mixture (:func:`mixture_policy`), ``history``, ``converged`` (t ≤ ε), ``n_steps``
+    (iterations), ``metrics``, ``status``), and:
 
     Attributes:
-        reward: (S,) or (S, A) the last reward wᵀφ, with ‖w‖₂ = 1.
         weights: (F,) that w.
-        policy: the stationary equivalent of the mixture (:func:`mixture_policy`).
         policies: (n, S, A) the policies π⁽⁰⁾ … π⁽ⁿ⁻¹⁾ found.
         mixture: (n,) their weights λ; Σ λ_j μ⁽ʲ⁾ = μ̄.
-        history: one dict of metrics per iteration.
-        converged: t ≤ ε.
-        n_steps: iterations taken.
-        metrics: the last iteration's metrics.
-        status: one line.
     """
 
-    reward: torch.Tensor
     weights: torch.Tensor
-    policy: torch.Tensor
     policies: torch.Tensor = field(repr=False)
     mixture: torch.Tensor
-    history: list[dict[str, float]] = field(repr=False)
-    converged: bool
-    n_steps: int
-    metrics: dict[str, float] = field(default_factory=dict, repr=False)
-    status: str = ""
 
 
 class AbbeelNgProjection(StepBudget):
@@ -174,11 +163,7 @@ class AbbeelNgProjection(StepBudget):
         logger: Logger | None = None,
     ) -> None:
         self.config = config if config is not None else AbbeelNgConfig()
-        if mdp.horizon is not None or not mdp.discount < 1:
-            raise ValueError(
-                "Abbeel & Ng's projection method here needs a discounted infinite-horizon MDP "
-                f"(γ < 1, no horizon); this one has γ = {mdp.discount}, horizon {mdp.horizon}"
-            )
+        mdp.check_discounted("Abbeel & Ng's projection method here")
         check_reward_features(features, mdp)
         n_features = features.shape[-1]
         if isinstance(demos, Demonstrations):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -62,16 +63,18 @@ class RewardResult:
     status: str = ""
 
 
-class StepBudget:
-    """Mixin of trainers that stop when ``converged`` or after ``config.max_steps`` steps."""
+class StepBudget(ABC):
+    """Mixin of trainers that stop when ``converged`` or after ``config.max_steps`` steps;
+    a trainer using it says why it stopped in ``_status``."""
 
     converged: bool
     step: int
     config: Any
     history: list[dict[str, float]]
 
+    @abstractmethod
     def _status(self) -> str:
-        raise NotImplementedError
+        """Why training stopped (or where it stands), in one line."""
 
     def stop_at(self, steps: int | None) -> int:
         """The step a ``fit(steps)`` call runs to: ``steps`` more, within ``max_steps``."""
