@@ -54,6 +54,18 @@ class PlanningResult:
     n_iters: int
     converged: bool
 
+    @classmethod
+    def from_log_policy(
+        cls,
+        values: torch.Tensor,
+        q_values: torch.Tensor,
+        log_policy: torch.Tensor,
+        n_iters: int,
+        converged: bool,
+    ) -> PlanningResult:
+        """The result of a soft planner: ``policy`` is exp(``log_policy``)."""
+        return cls(values, q_values, log_policy.exp(), log_policy, n_iters, converged)
+
 
 #: Largest S for which ``method="auto"`` solves a dense linear system instead of iterating.
 EXACT_MAX_STATES = 2048

@@ -94,11 +94,6 @@ def path_maxent(
         qs.append(q)
     values, q_values = torch.stack(vs[::-1]), torch.stack(qs[::-1])
     log_policy = torch.log_softmax(q_values / tau, dim=-1)
-    return PlanningResult(
-        values=values,
-        q_values=q_values,
-        policy=log_policy.exp(),
-        log_policy=log_policy,
-        n_iters=horizon,
-        converged=True,
+    return PlanningResult.from_log_policy(
+        values, q_values, log_policy, n_iters=horizon, converged=True
     )

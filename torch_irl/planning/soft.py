@@ -274,14 +274,7 @@ def soft_value_iteration(
         else:
             v, q, n, converged = _iterate(mdp, r, temperature, tol, max_iters, init, False)
             log_policy = torch.log_softmax(q / temperature, dim=-1)
-    return PlanningResult(
-        values=v,
-        q_values=q,
-        policy=log_policy.exp(),
-        log_policy=log_policy,
-        n_iters=n,
-        converged=converged,
-    )
+    return PlanningResult.from_log_policy(v, q, log_policy, n_iters=n, converged=converged)
 
 
 class SoftValueIteration(nn.Module):
