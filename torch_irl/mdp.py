@@ -401,6 +401,18 @@ class TabularMDP:
         )
 
     # ----------------------------------------------------------------------- checking
+    def check_discounted(self, algorithm: str) -> None:
+        """Require a discounted infinite-horizon MDP (γ < 1, no horizon) for ``algorithm``.
+
+        Raises:
+            ValueError: naming the algorithm, γ and the horizon.
+        """
+        if self.horizon is not None or not self.discount < 1:
+            raise ValueError(
+                f"{algorithm} needs a discounted infinite-horizon MDP (γ < 1, no horizon); "
+                f"this one has γ = {self.discount}, horizon {self.horizon}"
+            )
+
     def check_distribution(self, p: torch.Tensor, *, name: str = "initial") -> torch.Tensor:
         """Validate an (S,) start distribution as the constructor does ``initial``; return it
         in the MDP's dtype and device.

@@ -135,11 +135,7 @@ def policy_from_demonstrations(mdp: TabularMDP, demos: Demonstrations) -> torch.
 
 
 def _check_mdp(mdp: TabularMDP, max_states: int) -> None:
-    if mdp.horizon is not None or not mdp.discount < 1:
-        raise ValueError(
-            "LP IRL (Ng & Russell's finite form) needs a discounted infinite-horizon MDP "
-            f"(γ < 1, no horizon); this one has γ = {mdp.discount}, horizon {mdp.horizon}"
-        )
+    mdp.check_discounted("LP IRL (Ng & Russell's finite form)")
     if mdp.n_states > max_states:
         raise ValueError(
             f"LP IRL is limited to {max_states} states (max_states) and this MDP has "
