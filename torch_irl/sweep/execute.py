@@ -51,12 +51,17 @@ def _run_trial(config: dict[str, Any], source: str, run_dir: str, threads: int) 
     return {"ok": True, "seconds": time.perf_counter() - start, "skipped": finished}
 
 
-def load_state(sweep_dir: Path) -> tuple[SweepSpec, dict[str, str], dict[str, float]]:
-    """(spec, errors, seconds) of a sweep directory, from its ``state.json``."""
+def _read_state(sweep_dir: Path) -> dict[str, Any]:
     path = sweep_dir / "state.json"
     if not path.is_file():
         raise SweepError(f"{sweep_dir}: not a sweep directory (no state.json)")
-    state = json.loads(path.read_text())
+    state: dict[str, Any] = json.loads(path.read_text())
+    return state
+
+
+def load_state(sweep_dir: Path) -> tuple[SweepSpec, dict[str, str], dict[str, float]]:
+    """(spec, errors, seconds) of a sweep directory, from its ``state.json``."""
+    state = _read_state(sweep_dir)
     return load_sweep(state["source"]), dict(state["errors"]), dict(state["seconds"])
 
 
@@ -146,7 +151,9 @@ def run_sweep(
     sweep_dir = root / spec.name
     sweep_dir.mkdir(parents=True, exist_ok=True)
     errors: dict[str, str] = {}  # a re-run tries failed trials again
-    seconds = load_state(sweep_dir)[2] if (sweep_dir / "state.json").is_file() else {}
+    # Trial times of an earlier run (for the ETA); the sweep file itself is parsed already.
+    earlier = (sweep_dir / "state.json").is_file()
+    seconds: dict[str, float] = dict(_read_state(sweep_dir)["seconds"]) if earlier else {}
     _save_state(sweep_dir, spec, errors, seconds)
     remote = ray.remote(num_cpus=threads)(_run_trial)
     by_ref: dict[Any, Trial] = {}
