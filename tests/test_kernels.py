@@ -28,6 +28,30 @@ def reference(monkeypatch):
     return Switch()
 
 
+@pytest.fixture(params=["any K", "unrolled K", "blocked"])
+def layout(request, monkeypatch):
+    """Each of the kernels' layouts of the table (kernels._layout), on any table: by rows
+    with the successor loop compiled for any K or unrolled for the table's K, and by blocks
+    (small blocks, so that a small table has many)."""
+    monkeypatch.setattr(
+        kernels, "_UNROLL_MIN_ENTRIES", 0 if request.param == "unrolled K" else 2**62
+    )
+    if request.param == "blocked":
+        monkeypatch.setattr(kernels, "_BLOCKED_MIN_STATES", 0)
+        monkeypatch.setattr(kernels, "_NEAR", -1)
+        monkeypatch.setattr(kernels, "_BLOCK_ROWS", 8)
+    return request.param
+
+
+def _check_layout(mdp, layout):
+    table = kernels._layout(mdp)
+    assert table.blocked is (layout == "blocked")
+    if not table.blocked:
+        assert isinstance(table.forward[0], tuple) is (layout == "unrolled K")
+    else:  # several blocks, every entry in one
+        assert len(table.forward[0]) > 3 and table.forward[0][-1] == len(table.forward[2])
+
+
 def _mdp(seed: int, dtype=torch.float64):
     rng = np.random.default_rng(seed)
     m = random_dense_mdp(rng, 9, 3, gamma=0.9, branching=4, n_terminal=2, disallow=0.3)
@@ -35,8 +59,9 @@ def _mdp(seed: int, dtype=torch.float64):
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_expected_next_and_push_equal_dense_products(dtype):
+def test_expected_next_and_push_equal_dense_products(dtype, layout):
     m, mdp = _mdp(0, dtype)
+    _check_layout(mdp, layout)
     rng = np.random.default_rng(1)
     v = rng.normal(size=m.S)
     mass = rng.random((m.S, m.A))
@@ -50,8 +75,9 @@ def test_expected_next_and_push_equal_dense_products(dtype):
 
 @pytest.mark.parametrize("temperature", [1.0, 0.05])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_soft_sweep_equals_the_bellman_formula(temperature, dtype):
+def test_soft_sweep_equals_the_bellman_formula(temperature, dtype, layout):
     m, mdp = _mdp(2, dtype)
+    _check_layout(mdp, layout)
     rng = np.random.default_rng(3)
     v = rng.normal(size=m.S) * ~m.terminal
     new, delta, size = kernels.soft_sweep(
@@ -71,8 +97,9 @@ def test_soft_sweep_equals_the_bellman_formula(temperature, dtype):
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_occupancy_operator_equals_the_transposed_policy_matrix(dtype):
+def test_occupancy_operator_equals_the_transposed_policy_matrix(dtype, layout):
     m, mdp = _mdp(4, dtype)
+    _check_layout(mdp, layout)
     rng = np.random.default_rng(5)
     pi = rng.random((m.S, m.A)) * m.allowed * ~m.terminal[:, None]
     pi[~m.terminal] /= pi[~m.terminal].sum(1, keepdims=True)
@@ -96,12 +123,9 @@ def test_occupancy_operator_equals_the_transposed_policy_matrix(dtype):
     ],
     ids=["random", "gridworld"],
 )
-@pytest.mark.parametrize("unrolled", [False, True], ids=["any K", "unrolled K"])
-def test_planning_and_gradient_equal_the_torch_reference(world, unrolled, reference, monkeypatch):
-    # Kernels compiled for the table's K (large tables) and for any K (small ones).
-    monkeypatch.setattr(kernels, "_UNROLL_MIN_ENTRIES", 0 if unrolled else 2**62)
+def test_planning_and_gradient_equal_the_torch_reference(world, layout, reference):
     mdp = world()
-    assert isinstance(kernels._layout(mdp).k_axis, tuple) is unrolled
+    _check_layout(mdp, layout)
     gen = torch.Generator().manual_seed(0)
     reward = torch.randn(mdp.n_states, mdp.n_actions, generator=gen, dtype=mdp.dtype)
 
@@ -166,12 +190,11 @@ def test_macro_cell_features_partition_the_grid():
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-@pytest.mark.parametrize("unrolled", [False, True], ids=["any K", "unrolled K"])
-def test_finite_horizon_kernels_equal_the_torch_reference(dtype, unrolled, reference, monkeypatch):
-    monkeypatch.setattr(kernels, "_UNROLL_MIN_ENTRIES", 0 if unrolled else 2**62)
+def test_finite_horizon_kernels_equal_the_torch_reference(dtype, layout, reference):
     rng = np.random.default_rng(6)
     m = random_dense_mdp(rng, 12, 3, gamma=0.95, branching=4, n_terminal=2, disallow=0.3)
     mdp = to_tabular(m, horizon=7, dtype=dtype)
+    _check_layout(mdp, layout)
     reward = torch.tensor(rng.normal(size=(12, 3)), dtype=dtype)
     w = torch.tensor(rng.normal(size=(7, 12, 3)), dtype=dtype)
 
@@ -286,3 +309,10 @@ def test_policy_check_kernel_agrees_with_the_tensor_checks(dtype, reference):
         "stationary",
         "terminal rows",
     ]
+
+
+def test_tables_without_locality_go_by_blocks():
+    # Successors drawn from all states: by blocks; a grid world's neighbours: by rows.
+    assert kernels._use_blocks(random_mdp(2**17, 4, 5, features="gaussian").mdp)
+    assert not kernels._use_blocks(gridworld(400, macro_cells=4).mdp)  # 160,000 states
+    assert not kernels._use_blocks(random_mdp(2**17 - 1, 4, 5, features="gaussian").mdp)

@@ -20,13 +20,17 @@ temporaries:
 
 The exponentials and logarithms run as vectorised loops (``torch_irl.vecmath``); for
 tables of 2¹⁶ entries or more the loops over the K successors of a pair are unrolled (the
-kernels are compiled for that K).
+kernels are compiled for that K). Every kernel reads the table through one sparse product,
+``_gather``, compiled for the layout of the MDP's table (``_layout``): by rows (K entries a
+pair, CSR for the transpose), or, for a large table whose successors lie far from their
+states (``_use_blocks``), by blocks of rows sorted by column, so that the values are read in
+order instead of at random.
 
 Each function falls back to the plain torch expression (the reference, differentiable by
 autograd) when the tensors are not on the CPU, when autograd must see the operation, when
 Numba is missing, or when ``TORCH_IRL_KERNELS=torch`` is set in the environment. The
-arrays are read through zero-copy NumPy views; the transposed table is built once per MDP
-and cached on it.
+arrays are read through zero-copy NumPy views; the kernels' copy of the table is built once
+per MDP and cached on it.
 """
 
 from __future__ import annotations
@@ -47,7 +51,9 @@ if TYPE_CHECKING:
 numba: Any
 try:  # pragma: no cover - exercised by whichever branch the environment has
     import numba
-    from numba import prange
+    from numba import prange, types
+    from numba.extending import overload
+    from numba.np.numpy_support import as_dtype
 except ImportError:  # pragma: no cover
     numba = None
 
@@ -117,67 +123,194 @@ if numba is not None:
             np.empty((3, n_states), dtype),
         )
 
-    @_jit
-    def _expected_next(
-        chunk: Any, k_axis: Any, ns: Any, p: Any, v: Any, out: Any
-    ) -> None:  # pragma: no cover
-        n = ns.shape[0]  # rows are (s, a) pairs
-        k_max = len(k_axis)
-        for c in prange((n + chunk - 1) // chunk):
-            for i in range(c * chunk, min(n, (c + 1) * chunk)):
-                acc = 0.0
-                for k in range(k_max):
-                    acc += p[i, k] * v[ns[i, k]]
-                out[i] = acc
+    def _gather(
+        t0: Any,
+        t1: Any,
+        t2: Any,
+        t3: Any,
+        c: Any,
+        lo: Any,
+        hi: Any,
+        x: Any,
+        out: Any,
+        at: Any,
+        base: Any,
+        scale: Any,
+    ) -> None:
+        """out[at : at + hi − lo] = base + scale · (rows lo..hi of a sparse matrix times x),
+        base a number or an array read at the rows lo..hi (compiled code only). The matrix
+        is a table (t0, t1, t2, t3) in one of three layouts, told apart by their types:
+
+        - (k_axis, col (n, K), w (n, K), 0): K entries per row, row i = Σ_k w[i, k]
+          x[col[i, k]], k_axis as in _k_axis;
+        - (indptr, col, w, 0): CSR, row t = Σ_{indptr[t] ≤ j < indptr[t+1]} w[j] x[col[j]];
+        - (ptr, row, col, w): blocked, the entries of block c (ptr[c]:ptr[c+1]) sorted by
+          column, each adding w[j] x[col[j]] to its row lo + row[j] (rows lo..hi are block c).
+
+        The kernels unpack their table before a parallel loop and pass the four parts: arrays
+        read from a tuple inside the loop are reloaded at every store (the compiler cannot
+        tell that the store does not overwrite them), which made the gather 1.4× slower.
+        """
+        raise TypeError("_gather is compiled code")  # pragma: no cover
+
+    _gather_options: Any = {"fastmath": {"reassoc", "contract", "afn"}, "nogil": True}
+
+    def _entry(base: Any, i: Any) -> Any:
+        """base[i] for an array, base for a number (compiled code only)."""
+        raise TypeError("_entry is compiled code")  # pragma: no cover
+
+    @overload(_entry, inline="always")
+    def _entry_overload(base: Any, i: Any) -> Any:
+        def element(base: Any, i: Any) -> Any:
+            return base[i]  # pragma: no cover
+
+        def number(base: Any, i: Any) -> Any:
+            return base  # pragma: no cover
+
+        return element if isinstance(base, types.Array) else number
+
+    @overload(_gather, jit_options=_gather_options)
+    def _gather_overload(
+        t0: Any,
+        t1: Any,
+        t2: Any,
+        t3: Any,
+        c: Any,
+        lo: Any,
+        hi: Any,
+        x: Any,
+        out: Any,
+        at: Any,
+        base: Any,
+        scale: Any,
+    ) -> Any:
+        # out's dtype for the scale, the base and the sums (a float32 table sums in float32).
+        real = as_dtype(out.dtype).type
+        zero = real(0)
+        if isinstance(t3, types.Array):
+
+            def blocked(
+                t0: Any,
+                t1: Any,
+                t2: Any,
+                t3: Any,
+                c: Any,
+                lo: Any,
+                hi: Any,
+                x: Any,
+                out: Any,
+                at: Any,
+                base: Any,
+                scale: Any,
+            ) -> None:  # pragma: no cover
+                factor = real(scale)
+                for i in range(at, at + hi - lo):
+                    out[i] = zero
+                for j in range(t0[c], t0[c + 1]):
+                    out[at + t1[j]] += t3[j] * x[t2[j]]
+                for i in range(lo, hi):
+                    out[at + i - lo] = real(_entry(base, i)) + factor * out[at + i - lo]
+
+            return blocked
+        if t1.ndim == 2:
+            # K zeros as a tuple: K is a constant and the loop over k unrolls.
+            n_k = len(t0) if isinstance(t0, types.BaseTuple) else -1
+
+            def by_rows(
+                t0: Any,
+                t1: Any,
+                t2: Any,
+                t3: Any,
+                c: Any,
+                lo: Any,
+                hi: Any,
+                x: Any,
+                out: Any,
+                at: Any,
+                base: Any,
+                scale: Any,
+            ) -> None:  # pragma: no cover
+                k_max = n_k if n_k >= 0 else len(t0)
+                factor = real(scale)
+                for i in range(lo, hi):
+                    acc = zero
+                    for k in range(k_max):
+                        acc += t2[i, k] * x[t1[i, k]]
+                    out[at + i - lo] = real(_entry(base, i)) + factor * acc
+
+            return by_rows
+
+        def csr(
+            t0: Any,
+            t1: Any,
+            t2: Any,
+            t3: Any,
+            c: Any,
+            lo: Any,
+            hi: Any,
+            x: Any,
+            out: Any,
+            at: Any,
+            base: Any,
+            scale: Any,
+        ) -> None:  # pragma: no cover
+            factor = real(scale)
+            for t in range(lo, hi):
+                acc = zero
+                for j in range(t0[t], t0[t + 1]):
+                    acc += t2[j] * x[t1[j]]
+                out[at + t - lo] = real(_entry(base, t)) + factor * acc
+
+        return csr
 
     @_jit
-    def _push(
-        chunk: Any, indptr: Any, src: Any, pt: Any, mass: Any, out: Any
-    ) -> None:  # pragma: no cover
+    def _expected_next(chunk: Any, forward: Any, v: Any, out: Any) -> None:  # pragma: no cover
+        # out (S·A,): E[v(s') | s, a], chunks of states.
+        n_actions = out.shape[0] // v.shape[0]
+        t0, t1, t2, t3 = forward
+        for c in prange((v.shape[0] + chunk - 1) // chunk):
+            lo, hi = c * n_actions * chunk, min(v.shape[0], (c + 1) * chunk) * n_actions
+            _gather(t0, t1, t2, t3, c, lo, hi, v, out, lo, 0, 1)
+
+    @_jit
+    def _push(chunk: Any, incoming: Any, mass: Any, out: Any) -> None:  # pragma: no cover
         n = out.shape[0]
+        t0, t1, t2, t3 = incoming
         for c in prange((n + chunk - 1) // chunk):
-            for t in range(c * chunk, min(n, (c + 1) * chunk)):
-                acc = 0.0
-                for j in range(indptr[t], indptr[t + 1]):
-                    acc += pt[j] * mass[src[j]]
-                out[t] = acc
+            lo, hi = c * chunk, min(n, (c + 1) * chunk)
+            _gather(t0, t1, t2, t3, c, lo, hi, mass, out, lo, 0, 1)
 
     @_jit
     def _soft_sweep(
         chunk: Any,
-        k_axis: Any,
-        ns: Any,
-        p: Any,
+        forward: Any,
         r: Any,
         v: Any,
         gamma: Any,
         tau: Any,
         inv_tau: Any,
-        zero: Any,
         term_ptr: Any,
         term_idx: Any,
         out: Any,
     ) -> tuple[float, float]:  # pragma: no cover
-        # r is −inf on disallowed actions (exp gives 0 there); gamma, tau, inv_tau = 1/tau
-        # and zero carry the dtype of v, so that float32 tables are summed in float32.
-        n_states, n_actions = ns.shape[:2]
-        k_max = len(k_axis)
+        # r is −inf on disallowed actions (exp gives 0 there); gamma, tau and inv_tau = 1/tau
+        # carry the dtype of v, so that float32 tables are summed in float32.
+        n_states, n_actions = r.shape
         n_chunks = (n_states + chunk - 1) // chunk
         deltas = np.zeros(n_chunks)
         sizes = np.zeros(n_chunks)
+        t0, t1, t2, t3 = forward
+        r_flat = r.reshape(-1)
         for c in prange(n_chunks):
             lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
-            # The scaled advantages (q − max q)/τ of the chunk's states, their exponentials
-            # and the logarithms of the sums, each as one vectorised pass.
+            # q = r + γ E[V(s')] of the chunk's pairs, then the scaled advantages
+            # (q − max q)/τ, their exponentials and the logarithms of the sums, each as one
+            # vectorised pass.
             x, e, scratch, by_state = _buffers(hi - lo, n_actions, v.dtype)
             best, total, log_total = by_state[0], by_state[1], by_state[2]
+            _gather(t0, t1, t2, t3, c, lo * n_actions, hi * n_actions, v, x, 0, r_flat, gamma)
             for s in range(lo, hi):
                 j = (s - lo) * n_actions
-                for a in range(n_actions):
-                    acc = zero
-                    for k in range(k_max):
-                        acc += p[s, a, k] * v[ns[s, a, k]]
-                    x[j + a] = r[s, a] + gamma * acc
                 b = x[j]
                 for a in range(1, n_actions):
                     b = max(b, x[j + a])
@@ -186,15 +319,15 @@ if numba is not None:
                     x[j + a] = (x[j + a] - b) * inv_tau
             exp_array(x, e, scratch)
             for i in range(hi - lo):
-                t = zero
-                for a in range(n_actions):
+                t = e[i * n_actions]
+                for a in range(1, n_actions):
                     t += e[i * n_actions + a]
                 total[i] = t
             log_array(total, log_total, scratch)
             for s in range(lo, hi):
                 out[s] = best[s - lo] + tau * log_total[s - lo]
             for i in range(term_ptr[c], term_ptr[c + 1]):
-                out[term_idx[i]] = zero
+                out[term_idx[i]] = 0
             delta = 0.0
             size = 0.0
             for s in range(lo, hi):
@@ -216,30 +349,25 @@ if numba is not None:
     @_jit
     def _occupancy_sweep(
         chunk: Any,
-        indptr: Any,
-        src_state: Any,
-        weight: Any,
+        incoming: Any,
         b: Any,
         u: Any,
         gamma: Any,
-        zero: Any,
         term_ptr: Any,
         term_idx: Any,
         out: Any,
     ) -> tuple[float, float]:  # pragma: no cover
+        # incoming: the transposed table with the source states as columns, weights π·P.
         n = out.shape[0]
         n_chunks = (n + chunk - 1) // chunk
         deltas = np.zeros(n_chunks)
         sizes = np.zeros(n_chunks)
+        t0, t1, t2, t3 = incoming
         for c in prange(n_chunks):
             lo, hi = c * chunk, min(n, (c + 1) * chunk)
-            for t in range(lo, hi):
-                acc = zero
-                for j in range(indptr[t], indptr[t + 1]):
-                    acc += weight[j] * u[src_state[j]]
-                out[t] = b[t] + gamma * acc
+            _gather(t0, t1, t2, t3, c, lo, hi, u, out, lo, b, gamma)
             for i in range(term_ptr[c], term_ptr[c + 1]):
-                out[term_idx[i]] = zero
+                out[term_idx[i]] = 0
             delta = 0.0
             size = 0.0
             for t in range(lo, hi):
@@ -252,14 +380,11 @@ if numba is not None:
     @_jit
     def _backward_induction(
         chunk: Any,
-        k_axis: Any,
-        ns: Any,
-        p: Any,
+        forward: Any,
         r: Any,
         gamma: Any,
         tau: Any,
         inv_tau: Any,
-        zero: Any,
         term_ptr: Any,
         term_idx: Any,
         values: Any,
@@ -268,11 +393,12 @@ if numba is not None:
     ) -> None:  # pragma: no cover
         # values (H, S), q_out and log_pi (H, S, A); r is −inf on disallowed actions.
         horizon, n_states, n_actions = q_out.shape
-        k_max = len(k_axis)
         n_chunks = (n_states + chunk - 1) // chunk
-        # As in _soft_sweep: x holds (q − max q)/τ, e its exponentials.
+        # As in _soft_sweep: x holds q, then (q − max q)/τ, e its exponentials.
         x_all, e_all, scratch_all, by_state = _buffers(n_states, n_actions, values.dtype)
         zeros = np.zeros(n_states, values.dtype)
+        t0, t1, t2, t3 = forward
+        r_flat = r.reshape(-1)
         for t in range(horizon - 1, -1, -1):
             for c in prange(n_chunks):
                 lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
@@ -283,13 +409,13 @@ if numba is not None:
                 # V_H = 0: the last step's backup reads the zero row instead.
                 v_next = values[t + 1] if t + 1 < horizon else zeros
                 q_t = q_out[t]
+                _gather(
+                    t0, t1, t2, t3, c, lo * n_actions, hi * n_actions, v_next, x, 0, r_flat, gamma
+                )
                 for s in range(lo, hi):
                     j = (s - lo) * n_actions
                     for a in range(n_actions):
-                        acc = zero
-                        for k in range(k_max):
-                            acc += p[s, a, k] * v_next[ns[s, a, k]]
-                        q_t[s, a] = r[s, a] + gamma * acc
+                        q_t[s, a] = x[j + a]
                     best = q_t[s, 0]
                     for a in range(1, n_actions):
                         best = max(best, q_t[s, a])
@@ -298,8 +424,8 @@ if numba is not None:
                         x[j + a] = (q_t[s, a] - best) * inv_tau
                 exp_array(x, e, scratch)
                 for i in range(hi - lo):
-                    acc = zero
-                    for a in range(n_actions):
+                    acc = e[i * n_actions]
+                    for a in range(1, n_actions):
                         acc += e[i * n_actions + a]
                     total[i] = acc
                 log_array(total, log_total, scratch)
@@ -311,22 +437,20 @@ if numba is not None:
                 for i in range(term_ptr[c], term_ptr[c + 1]):
                     # No decision: value 0, Q = 0 on allowed actions, π uniform over them.
                     s = term_idx[i]
-                    values[t, s] = zero
+                    values[t, s] = 0
                     n_allowed = 0
                     for a in range(n_actions):
                         if r[s, a] > -np.inf:
-                            q_out[t, s, a] = zero
+                            q_out[t, s, a] = 0
                             n_allowed += 1
                     for a in range(n_actions):
                         if r[s, a] > -np.inf:
-                            log_pi[t, s, a] = -np.log(zero + n_allowed)
+                            log_pi[t, s, a] = -np.log(n_allowed)
 
     @_jit
     def _finite_occupancy(
         chunk: Any,
-        indptr: Any,
-        src: Any,
-        pt: Any,
+        incoming: Any,
         policy: Any,
         is_log: Any,
         state_source: Any,
@@ -338,13 +462,15 @@ if numba is not None:
         pairs: Any,
     ) -> None:  # pragma: no cover
         # policy (H or 1, S, A), or log π where is_log (exponentiated chunk by chunk);
-        # action_source (H or 0, S, A); states (S,), pairs (S, A).
+        # action_source (H or 0, S, A); states (S,), pairs (S, A); incoming: the transposed
+        # table with the source pairs as columns.
         horizon = state_source.shape[0]
         n_states, n_actions = pairs.shape
         n_chunks = (n_states + chunk - 1) // chunk
         carry = np.zeros(n_states, states.dtype)
         mass = np.zeros(n_states * n_actions, states.dtype)
         e_all, scratch_all, _, _ = _buffers(n_states, n_actions, states.dtype)
+        t0, t1, t2, t3 = incoming
         for t in range(horizon):
             tp = t if policy.shape[0] > 1 else 0
             for c in prange(n_chunks):
@@ -367,11 +493,8 @@ if numba is not None:
                         pairs[s, a] += m
             if t + 1 < horizon:
                 for c in prange(n_chunks):
-                    for s in range(c * chunk, min(n_states, (c + 1) * chunk)):
-                        acc = zero
-                        for j in range(indptr[s], indptr[s + 1]):
-                            acc += pt[j] * mass[src[j]]
-                        carry[s] = gamma * acc
+                    lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
+                    _gather(t0, t1, t2, t3, c, lo, hi, mass, carry, lo, 0, gamma)
 
     @_jit
     def _log_softmax_rows(chunk: Any, x: Any, inv_tau: Any, zero: Any, out: Any) -> None:
@@ -444,16 +567,17 @@ if numba is not None:
 # ------------------------------------------------------------------ the cached layout
 @dataclass(frozen=True)
 class _Layout:
-    """The table in the kernels' layout: int32 rows and its transpose (CSR by successor)."""
+    """The table in the kernels' layout (see :func:`_layout`): the forward table (pairs by
+    successor state) and the transposed one (states by incoming entry), as ``_gather``
+    takes them."""
 
-    next_state: np.ndarray  # (S, A, K) int32
-    k_axis: tuple[int, ...] | np.ndarray  # K zeros (see _k_axis)
-    prob: np.ndarray  # (S, A, K)
-    indptr: np.ndarray  # (S + 1,) int64: incoming entries of state t are indptr[t]:indptr[t+1]
+    blocked: bool  # by blocks (see _use_blocks) or by rows
+    chunk: int  # states per parallel chunk (per block where blocked)
+    forward: tuple[Any, ...]  # (k_axis, next_state, prob, 0) or (ptr, row, next_state, prob)
+    incoming_index: tuple[Any, ...]  # (indptr,) or (ptr, row) of the transposed entries
     src_pair: np.ndarray  # (nnz,) int32: s·A + a of each incoming entry
     src_state: np.ndarray  # (nnz,) int32: s
     prob_t: np.ndarray  # (nnz,) P(t | s, a)
-    chunk: int  # states per parallel chunk
     term_ptr: np.ndarray  # (chunks + 1,) int64: terminal states of chunk c are
     term_idx: np.ndarray  # term_idx[term_ptr[c]:term_ptr[c+1]] (int64, sorted)
     terminal: np.ndarray  # (S,) bool
@@ -462,9 +586,20 @@ class _Layout:
     weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
     weight_owner: list[Any] = field(default_factory=lambda: [None])
 
+    def incoming(self, col: np.ndarray, w: np.ndarray) -> tuple[Any, ...]:
+        """The transposed table with columns ``col`` (source pairs or states) and weights
+        ``w``, both in the order of ``src_pair``."""
+        return (*self.incoming_index, col, w) + ((0,) if len(self.incoming_index) == 1 else ())
+
 
 #: Tables of at least this many entries get kernels compiled for their K (see _k_axis).
 _UNROLL_MIN_ENTRIES = 2**16
+#: The blocked layout (see _use_blocks): for tables of at least this many states, in
+#: blocks of at most this many rows (so that a row within its block fits 16 bits), for
+#: successors mostly farther than this from their state.
+_BLOCKED_MIN_STATES = 2**17
+_BLOCK_ROWS = 2**16
+_NEAR = 2**14
 
 
 def _k_axis(mdp: TabularMDP) -> tuple[int, ...] | np.ndarray:
@@ -478,36 +613,90 @@ def _k_axis(mdp: TabularMDP) -> tuple[int, ...] | np.ndarray:
     return np.zeros(mdp.n_successors, np.int8)
 
 
+def _use_blocks(mdp: TabularMDP) -> bool:
+    """Whether the gathers go by blocks: for a table of many states whose successors lie
+    mostly far from their own state (more than half of the entries of 4096 sampled states
+    farther than ``_NEAR`` states). Gathered row by row, such a table reads the values at
+    random across the whole vector, which misses the per-core caches at every entry; by
+    blocks, the entries of 2¹⁶ rows sorted by successor read it in order (on a random
+    10⁶-state table E[V(s')] takes 16 ms instead of 29 in float32, 25 instead of 64 in
+    float64). A local table (a grid world: successors within a row's width) stays by rows,
+    where the gathers hit the caches anyway and the blocked scatter would cost 1.7-2×."""
+    n_states = mdp.n_states
+    if n_states < _BLOCKED_MIN_STATES or mdp.n_actions > _BLOCK_ROWS:
+        return False
+    rows = torch.arange(0, n_states, max(1, n_states // 4096))
+    live = mdp.prob[rows] > 0
+    far = (mdp.next_state[rows] - rows[:, None, None]).abs() > _NEAR
+    return bool(2 * (far & live).sum() > live.sum())
+
+
+def _blocks(
+    row: torch.Tensor, col: torch.Tensor, rows_per_block: int, n_blocks: int, n_cols: int
+) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """The entries (row, col) in ``n_blocks`` blocks of ``rows_per_block`` rows, sorted by
+    column within a block: (the order, the block pointers (int64), each entry's row within
+    its block (uint16))."""
+    block = torch.div(row, rows_per_block, rounding_mode="floor")
+    order = torch.argsort(block * n_cols + col, stable=True)
+    counts = torch.bincount(block, minlength=n_blocks)
+    ptr = torch.zeros(n_blocks + 1, dtype=torch.int64)
+    torch.cumsum(counts, 0, out=ptr[1:])
+    local = (row - block * rows_per_block)[order]
+    return order, _np(ptr), _np(local.to(torch.int32)).astype(np.uint16)
+
+
 def _layout(mdp: TabularMDP) -> _Layout:
+    """The kernels' copy of the table, built once per MDP and cached on it.
+
+    By rows: the forward table as (S·A, K) int32 successors next to the MDP's own
+    probabilities, the transposed one as CSR (the incoming entries of each state, in the
+    order of their pairs). By blocks (:func:`_use_blocks`): both as entries in blocks of
+    rows, sorted by column within a block, with their rows within the block as uint16
+    (10 bytes an entry in float32 instead of 8)."""
     cached: _Layout | None = getattr(mdp, "_kernel_layout", None)
     if cached is not None:
         return cached
-    n_states, n_actions, _ = mdp.next_state.shape
-    next_state = mdp.next_state.to(torch.int32)
+    n_states, n_actions, n_succ = mdp.next_state.shape
+    n_pairs = n_states * n_actions
+    blocked = _use_blocks(mdp)
+    chunk = max(1, _BLOCK_ROWS // n_actions) if blocked else _chunk(n_states)
     keep = (mdp.prob > 0).reshape(-1)
     flat_next = mdp.next_state.reshape(-1)[keep]
-    pair = torch.arange(n_states * n_actions, dtype=torch.int32)
-    pair = pair[:, None].expand(-1, mdp.n_successors).reshape(-1)[keep]
-    order = torch.argsort(flat_next, stable=True)
-    counts = torch.bincount(flat_next, minlength=n_states)
-    indptr = torch.zeros(n_states + 1, dtype=torch.int64)
-    torch.cumsum(counts, 0, out=indptr[1:])
-    src_pair = pair[order].contiguous()
-    term_idx = mdp.terminal.nonzero().reshape(-1)
-    chunk = _chunk(n_states)
+    flat_prob = mdp.prob.reshape(-1)[keep]
+    pair = torch.arange(n_pairs, dtype=torch.int64)
+    pair = pair[:, None].expand(-1, n_succ).reshape(-1)[keep]
     n_chunks = (n_states + chunk - 1) // chunk
+    forward: tuple[Any, ...]
+    incoming_index: tuple[Any, ...]
+    if blocked:
+        order, ptr, row = _blocks(pair, flat_next, chunk * n_actions, n_chunks, n_states)
+        forward = (ptr, row, _np(flat_next[order].to(torch.int32)), _np(flat_prob[order]))
+        order, ptr, row = _blocks(flat_next, pair, chunk, n_chunks, n_pairs)
+        incoming_index = (ptr, row)
+    else:
+        forward = (
+            _k_axis(mdp),
+            _np(mdp.next_state.to(torch.int32)).reshape(n_pairs, n_succ),
+            _np(mdp.prob).reshape(n_pairs, n_succ),
+            0,
+        )
+        order = torch.argsort(flat_next, stable=True)
+        indptr = torch.zeros(n_states + 1, dtype=torch.int64)
+        torch.cumsum(torch.bincount(flat_next, minlength=n_states), 0, out=indptr[1:])
+        incoming_index = (_np(indptr),)
+    src_pair = pair[order].to(torch.int32)
+    term_idx = mdp.terminal.nonzero().reshape(-1)
     bounds = torch.arange(n_chunks + 1, dtype=torch.int64) * chunk
-    term_ptr = torch.searchsorted(term_idx, bounds)
     layout = _Layout(
-        next_state=_np(next_state),
-        k_axis=_k_axis(mdp),
-        prob=_np(mdp.prob),
-        indptr=_np(indptr),
+        blocked=blocked,
+        chunk=chunk,
+        forward=forward,
+        incoming_index=incoming_index,
         src_pair=_np(src_pair),
         src_state=_np(torch.div(src_pair, n_actions, rounding_mode="floor")),
-        prob_t=_np(mdp.prob.reshape(-1)[keep][order]),
-        chunk=chunk,
-        term_ptr=_np(term_ptr),
+        prob_t=_np(flat_prob[order]),
+        term_ptr=_np(torch.searchsorted(term_idx, bounds)),
         term_idx=_np(term_idx),
         terminal=_np(mdp.terminal),
         weight=np.zeros(0, dtype=_np(mdp.prob).dtype),
@@ -533,16 +722,8 @@ def expected_next(mdp: TabularMDP, values: torch.Tensor) -> torch.Tensor:
         return (mdp.prob * values[mdp.next_state]).sum(-1)
     layout = _layout(mdp)
     out = torch.empty(mdp.n_states, mdp.n_actions, dtype=values.dtype)
-    n = mdp.n_states * mdp.n_actions
     _threads()
-    _expected_next(
-        layout.chunk,
-        layout.k_axis,
-        layout.next_state.reshape(n, -1),
-        layout.prob.reshape(n, -1),
-        _np(values),
-        out.numpy().reshape(n),
-    )
+    _expected_next(layout.chunk, layout.forward, _np(values), out.numpy().reshape(-1))
     return out
 
 
@@ -558,9 +739,7 @@ def push(mdp: TabularMDP, mass: torch.Tensor) -> torch.Tensor:
     _threads()
     _push(
         layout.chunk,
-        layout.indptr,
-        layout.src_pair,
-        layout.prob_t,
+        layout.incoming(layout.src_pair, layout.prob_t),
         _np(mass).reshape(-1),
         out.numpy(),
     )
@@ -604,15 +783,12 @@ def soft_sweep(
     _threads()
     delta, size = _soft_sweep(
         layout.chunk,
-        layout.k_axis,
-        layout.next_state,
-        layout.prob,
+        layout.forward,
         _np(reward),
         _np(values),
         scalar(mdp.discount),
         scalar(temperature),
         scalar(1 / temperature),
-        scalar(0),
         layout.term_ptr,
         layout.term_idx,
         out.numpy(),
@@ -639,14 +815,11 @@ def backward_induction(
     _threads()
     _backward_induction(
         layout.chunk,
-        layout.k_axis,
-        layout.next_state,
-        layout.prob,
+        layout.forward,
         _np(r),
         scalar(mdp.discount),
         scalar(temperature),
         scalar(1 / temperature),
-        scalar(0),
         layout.term_ptr,
         layout.term_idx,
         values.numpy(),
@@ -672,7 +845,7 @@ def finite_occupancy(
     layout = _layout(mdp)
     pi = policy if policy.ndim == 3 else policy[None]
     c = (
-        np.zeros((0, mdp.n_states, mdp.n_actions), dtype=layout.prob.dtype)
+        np.zeros((0, mdp.n_states, mdp.n_actions), dtype=layout.prob_t.dtype)
         if action_source is None
         else _np(action_source)
     )
@@ -682,9 +855,7 @@ def finite_occupancy(
     _threads()
     _finite_occupancy(
         layout.chunk,
-        layout.indptr,
-        layout.src_pair,
-        layout.prob_t,
+        layout.incoming(layout.src_pair, layout.prob_t),
         _np(pi),
         log,
         _np(state_source),
@@ -836,13 +1007,10 @@ class OccupancyOperator:
         _threads()
         delta, size = _occupancy_sweep(
             layout.chunk,
-            layout.indptr,
-            layout.src_state,
-            weight,
+            layout.incoming(layout.src_state, weight),
             _np(source),
             _np(u),
             scalar(mdp.discount),
-            scalar(0),
             layout.term_ptr,
             layout.term_idx,
             out.numpy(),
