@@ -28,13 +28,13 @@ def reference(monkeypatch):
     return Switch()
 
 
-@pytest.fixture(params=["any K", "unrolled K", "blocked"])
+@pytest.fixture(params=["any K, A", "unrolled K, A", "blocked"])
 def layout(request, monkeypatch):
     """Each of the kernels' layouts of the table (kernels._layout), on any table: by rows
-    with the successor loop compiled for any K or unrolled for the table's K, and by blocks
-    (small blocks, so that a small table has many)."""
+    with the loops over successors and actions compiled for any K and A or unrolled for
+    the table's, and by blocks (small blocks, so that a small table has many)."""
     monkeypatch.setattr(
-        kernels, "_UNROLL_MIN_ENTRIES", 0 if request.param == "unrolled K" else 2**62
+        kernels, "_UNROLL_MIN_ENTRIES", 0 if request.param == "unrolled K, A" else 2**62
     )
     if request.param == "blocked":
         monkeypatch.setattr(kernels, "_BLOCKED_MIN_STATES", 0)
@@ -46,8 +46,10 @@ def layout(request, monkeypatch):
 def _check_layout(mdp, layout):
     table = kernels._layout(mdp)
     assert table.blocked is (layout == "blocked")
+    assert isinstance(table.actions, tuple) is (layout == "unrolled K, A")
+    assert len(table.actions) == mdp.n_actions
     if not table.blocked:
-        assert isinstance(table.forward[0], tuple) is (layout == "unrolled K")
+        assert isinstance(table.forward[0], tuple) is (layout == "unrolled K, A")
     else:  # several blocks, every entry in one
         assert len(table.forward[0]) > 3 and table.forward[0][-1] == len(table.forward[2])
 

@@ -19,12 +19,12 @@ temporaries:
 - :func:`valid_policy`: the row checks of ``TabularMDP.check_policy`` in one pass.
 
 The exponentials and logarithms run as vectorised loops (``torch_irl.vecmath``); for
-tables of 2¹⁶ entries or more the loops over the K successors of a pair are unrolled (the
-kernels are compiled for that K). Every kernel reads the table through one sparse product,
-``_gather``, compiled for the layout of the MDP's table (``_layout``): by rows (K entries a
-pair, CSR for the transpose), or, for a large table whose successors lie far from their
-states (``_use_blocks``), by blocks of rows sorted by column, so that the values are read in
-order instead of at random.
+tables of 2¹⁶ entries or more the loops over the K successors of a pair and over the A
+actions of a state are unrolled (the kernels are compiled for that K and that A). Every
+kernel reads the table through one sparse product, ``_gather``, compiled for the layout of
+the MDP's table (``_layout``): by rows (K entries a pair, CSR for the transpose), or, for a
+large table whose successors lie far from their states (``_use_blocks``), by blocks of rows
+sorted by column, so that the values are read in order instead of at random.
 
 Each function falls back to the plain torch expression (the reference, differentiable by
 autograd) when the tensors are not on the CPU, when autograd must see the operation, when
@@ -142,10 +142,13 @@ if numba is not None:
         is a table (t0, t1, t2, t3) in one of three layouts, told apart by their types:
 
         - (k_axis, col (n, K), w (n, K), 0): K entries per row, row i = Σ_k w[i, k]
-          x[col[i, k]], k_axis as in _k_axis;
+          x[col[i, k]], k_axis K zeros as _axis gives them;
         - (indptr, col, w, 0): CSR, row t = Σ_{indptr[t] ≤ j < indptr[t+1]} w[j] x[col[j]];
         - (ptr, row, col, w): blocked, the entries of block c (ptr[c]:ptr[c+1]) sorted by
           column, each adding w[j] x[col[j]] to its row lo + row[j] (rows lo..hi are block c).
+          The rows start from the base and each entry adds its term scaled: a last pass
+          out = base + scale · out over the block's rows made the sweep's product 1.2×
+          slower (25 against 22 ms at 10⁶ states).
 
         The kernels unpack their table before a parallel loop and pass the four parts: arrays
         read from a tuple inside the loop are reloaded at every store (the compiler cannot
@@ -204,12 +207,10 @@ if numba is not None:
                 scale: Any,
             ) -> None:  # pragma: no cover
                 factor = real(scale)
-                for i in range(at, at + hi - lo):
-                    out[i] = zero
-                for j in range(t0[c], t0[c + 1]):
-                    out[at + t1[j]] += t3[j] * x[t2[j]]
                 for i in range(lo, hi):
-                    out[at + i - lo] = real(_entry(base, i)) + factor * out[at + i - lo]
+                    out[at + i - lo] = real(_entry(base, i))
+                for j in range(t0[c], t0[c + 1]):
+                    out[at + t1[j]] += factor * t3[j] * x[t2[j]]
 
             return blocked
         if t1.ndim == 2:
@@ -283,6 +284,7 @@ if numba is not None:
     @_jit
     def _soft_sweep(
         chunk: Any,
+        actions: Any,
         forward: Any,
         r: Any,
         v: Any,
@@ -294,8 +296,9 @@ if numba is not None:
         out: Any,
     ) -> tuple[float, float]:  # pragma: no cover
         # r is −inf on disallowed actions (exp gives 0 there); gamma, tau and inv_tau = 1/tau
-        # carry the dtype of v, so that float32 tables are summed in float32.
-        n_states, n_actions = r.shape
+        # carry the dtype of v, so that float32 tables are summed in float32; actions: A
+        # zeros as _axis gives them.
+        n_states, n_actions = r.shape[0], len(actions)
         n_chunks = (n_states + chunk - 1) // chunk
         deltas = np.zeros(n_chunks)
         sizes = np.zeros(n_chunks)
@@ -380,6 +383,7 @@ if numba is not None:
     @_jit
     def _backward_induction(
         chunk: Any,
+        actions: Any,
         forward: Any,
         r: Any,
         gamma: Any,
@@ -392,7 +396,7 @@ if numba is not None:
         log_pi: Any,
     ) -> None:  # pragma: no cover
         # values (H, S), q_out and log_pi (H, S, A); r is −inf on disallowed actions.
-        horizon, n_states, n_actions = q_out.shape
+        horizon, n_states, n_actions = q_out.shape[0], q_out.shape[1], len(actions)
         n_chunks = (n_states + chunk - 1) // chunk
         # As in _soft_sweep: x holds q, then (q − max q)/τ, e its exponentials.
         x_all, e_all, scratch_all, by_state = _buffers(n_states, n_actions, values.dtype)
@@ -450,6 +454,7 @@ if numba is not None:
     @_jit
     def _finite_occupancy(
         chunk: Any,
+        actions: Any,
         incoming: Any,
         policy: Any,
         is_log: Any,
@@ -465,7 +470,7 @@ if numba is not None:
         # action_source (H or 0, S, A); states (S,), pairs (S, A); incoming: the transposed
         # table with the source pairs as columns.
         horizon = state_source.shape[0]
-        n_states, n_actions = pairs.shape
+        n_states, n_actions = pairs.shape[0], len(actions)
         n_chunks = (n_states + chunk - 1) // chunk
         carry = np.zeros(n_states, states.dtype)
         mass = np.zeros(n_states * n_actions, states.dtype)
@@ -573,6 +578,7 @@ class _Layout:
 
     blocked: bool  # by blocks (see _use_blocks) or by rows
     chunk: int  # states per parallel chunk (per block where blocked)
+    actions: tuple[int, ...] | np.ndarray  # A zeros (see _axis)
     forward: tuple[Any, ...]  # (k_axis, next_state, prob, 0) or (ptr, row, next_state, prob)
     incoming_index: tuple[Any, ...]  # (indptr,) or (ptr, row) of the transposed entries
     src_pair: np.ndarray  # (nnz,) int32: s·A + a of each incoming entry
@@ -592,7 +598,7 @@ class _Layout:
         return (*self.incoming_index, col, w) + ((0,) if len(self.incoming_index) == 1 else ())
 
 
-#: Tables of at least this many entries get kernels compiled for their K (see _k_axis).
+#: Tables of at least this many entries get kernels compiled for their K and A (see _axis).
 _UNROLL_MIN_ENTRIES = 2**16
 #: The blocked layout (see _use_blocks): for tables of at least this many states, in
 #: blocks of at most this many rows (so that a row within its block fits 16 bits), for
@@ -602,15 +608,17 @@ _BLOCK_ROWS = 2**16
 _NEAR = 2**14
 
 
-def _k_axis(mdp: TabularMDP) -> tuple[int, ...] | np.ndarray:
-    """The successor axis as the kernels take it, K zeros: for a large table a tuple, whose
-    length is a constant when Numba compiles, so the loops over the successors are unrolled
-    (E[V(s')] at 10⁶ states takes 16-19 ms instead of 31-33 ms); for a small one an array,
-    whose length is read at run time, so that one compiled kernel serves every K (each K
-    costs a few seconds of compilation once)."""
+def _axis(mdp: TabularMDP, n: int) -> tuple[int, ...] | np.ndarray:
+    """An axis of n entries (the K successors of a pair, the A actions of a state) as the
+    kernels take it, n zeros: for a large table a tuple, whose length is a constant when
+    Numba compiles, so the loops along the axis are unrolled and vectorised (at 10⁶ states,
+    E[V(s')] takes 16-19 ms instead of 31-33 ms by rows with K a constant, and a float32
+    soft sweep 22-23 ms instead of 26-29 ms with A one too); for a small table an array,
+    whose length is read at run time, so that one compiled kernel serves every size (each
+    size costs a few seconds of compilation once)."""
     if mdp.next_state.numel() >= _UNROLL_MIN_ENTRIES:
-        return (0,) * mdp.n_successors
-    return np.zeros(mdp.n_successors, np.int8)
+        return (0,) * n
+    return np.zeros(n, np.int8)
 
 
 def _use_blocks(mdp: TabularMDP) -> bool:
@@ -676,7 +684,7 @@ def _layout(mdp: TabularMDP) -> _Layout:
         incoming_index = (ptr, row)
     else:
         forward = (
-            _k_axis(mdp),
+            _axis(mdp, n_succ),
             _np(mdp.next_state.to(torch.int32)).reshape(n_pairs, n_succ),
             _np(mdp.prob).reshape(n_pairs, n_succ),
             0,
@@ -691,6 +699,7 @@ def _layout(mdp: TabularMDP) -> _Layout:
     layout = _Layout(
         blocked=blocked,
         chunk=chunk,
+        actions=_axis(mdp, n_actions),
         forward=forward,
         incoming_index=incoming_index,
         src_pair=_np(src_pair),
@@ -783,6 +792,7 @@ def soft_sweep(
     _threads()
     delta, size = _soft_sweep(
         layout.chunk,
+        layout.actions,
         layout.forward,
         _np(reward),
         _np(values),
@@ -815,6 +825,7 @@ def backward_induction(
     _threads()
     _backward_induction(
         layout.chunk,
+        layout.actions,
         layout.forward,
         _np(r),
         scalar(mdp.discount),
@@ -855,6 +866,7 @@ def finite_occupancy(
     _threads()
     _finite_occupancy(
         layout.chunk,
+        layout.actions,
         layout.incoming(layout.src_pair, layout.prob_t),
         _np(pi),
         log,
