@@ -99,6 +99,61 @@ def test_soft_sweep_equals_the_bellman_formula(temperature, dtype, layout):
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_soft_backup_equals_the_bellman_formula(dtype, layout):
+    # V, Q and log π of one backup; terminal states: V = 0, Q = 0 and π uniform on their
+    # allowed actions; disallowed actions: Q = log π = −inf.
+    m, mdp = _mdp(6, dtype)
+    _check_layout(mdp, layout)
+    v = np.random.default_rng(7).normal(size=m.S) * ~m.terminal
+    temperature = 0.5
+    out = kernels.soft_backup(
+        mdp, torch.tensor(m.r, dtype=dtype), torch.tensor(v, dtype=dtype), temperature
+    )
+    assert out is not None
+    q = np.where(m.terminal[:, None], 0.0, m.r + m.gamma * m.P @ v)
+    q = np.where(m.allowed, q, -np.inf)
+    best = q.max(1, keepdims=True)
+    log_total = np.log(np.exp((q - best) / temperature).sum(1, keepdims=True))
+    values = np.where(m.terminal, 0.0, (best + temperature * log_total)[:, 0])
+    log_pi = (q - best) / temperature - log_total
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    for got, expected in zip(out, (values, q, log_pi), strict=True):
+        np.testing.assert_allclose(as_numpy(got), expected, rtol=tol, atol=tol)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("with_history", [True, False])
+@pytest.mark.parametrize("path", ["kernel", "torch"])
+def test_anderson_pass_equals_its_definition(dtype, with_history, path, monkeypatch):
+    if path == "torch":
+        monkeypatch.setenv("TORCH_IRL_KERNELS", "torch")
+    n, m, head = 10_001, 5, 3  # several chunks, the last one short
+    gen = torch.Generator().manual_seed(8)
+    image, x, image_before, f_before = torch.randn(4, n, generator=gen, dtype=dtype)
+    d_images, d_residuals = torch.randn(2, m, n, generator=gen, dtype=dtype)
+    expected_d_images, expected_d_residuals = d_images.double(), d_residuals.double()
+    residual = torch.empty(n, dtype=dtype)
+    previous = (image_before, f_before) if with_history else None
+    norm, row, rhs = kernels.anderson_differences(
+        image, x, previous, residual, d_images, d_residuals, head, 4
+    )
+    f = image.double() - x.double()
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    torch.testing.assert_close(residual.double(), f, rtol=tol, atol=tol)
+    assert norm == pytest.approx(float(f.norm()), rel=tol)
+    if with_history:
+        expected_d_images[head] = image.double() - image_before.double()
+        expected_d_residuals[head] = f - f_before.double()
+        expected_row = expected_d_residuals[:4] @ expected_d_residuals[head]
+        torch.testing.assert_close(row, expected_row, rtol=tol, atol=tol * n)
+        torch.testing.assert_close(rhs, expected_d_residuals[:4] @ f, rtol=tol, atol=tol * n)
+    else:
+        assert len(row) == len(rhs) == 0
+    torch.testing.assert_close(d_images.double(), expected_d_images, rtol=tol, atol=tol)
+    torch.testing.assert_close(d_residuals.double(), expected_d_residuals, rtol=tol, atol=tol)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_occupancy_operator_equals_the_transposed_policy_matrix(dtype, layout):
     m, mdp = _mdp(4, dtype)
     _check_layout(mdp, layout)
@@ -318,3 +373,14 @@ def test_tables_without_locality_go_by_blocks():
     assert kernels._use_blocks(random_mdp(2**17, 4, 5, features="gaussian").mdp)
     assert not kernels._use_blocks(gridworld(400, macro_cells=4).mdp)  # 160,000 states
     assert not kernels._use_blocks(random_mdp(2**17 - 1, 4, 5, features="gaussian").mdp)
+
+
+def test_kernels_are_compiled_for_k_and_a_where_the_work_of_a_call_is_large():
+    # 32 × 32 grid: 1,024 states × 5 actions × 5 successors = 25,600 entries, under 2¹⁶;
+    # with a horizon of 50 the finite-horizon kernels cover 50 × 25,600 entries a call.
+    discounted = gridworld(32, slip=0.2).mdp
+    finite = gridworld(32, slip=0.2, discount=1.0, horizon=50, goal_terminal=False).mdp
+    assert discounted.next_state.numel() < kernels._UNROLL_MIN_ENTRIES
+    assert isinstance(kernels._axis(discounted, discounted.n_actions), np.ndarray)
+    assert kernels._axis(finite, finite.n_actions) == (0,) * 5
+    assert kernels._axis(gridworld(128).mdp, 5) == (0,) * 5  # 409,600 entries

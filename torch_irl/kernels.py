@@ -15,12 +15,16 @@ temporaries:
   once per solve, again with the norms;
 - :func:`backward_induction` and :func:`finite_occupancy`: a finite horizon's H soft
   backups and its H-step forward recursion, each in one call (the recursion can take
-  log π and exponentiate it as it goes);
-- :func:`valid_policy`: the row checks of ``TabularMDP.check_policy`` in one pass.
+  log π and exponentiate it as it goes); :func:`soft_backup`, the same backup once from
+  given values, with Q and log π (the outputs of a discounted solve);
+- :func:`valid_policy`: the row checks of ``TabularMDP.check_policy`` in one pass;
+- :func:`anderson_differences`: the vector work of an Anderson-accelerated step (the
+  residual, the newest differences and their dot products) in one pass.
 
 The exponentials and logarithms run as vectorised loops (``torch_irl.vecmath``); for
-tables of 2¹⁶ entries or more the loops over the K successors of a pair and over the A
-actions of a state are unrolled (the kernels are compiled for that K and that A). Every
+tables of 2¹⁶ entries or more (counted H times for a finite horizon H) the loops over
+the K successors of a pair and over the A actions of a state are unrolled (the kernels are
+compiled for that K and that A). Every
 kernel reads the table through one sparse product, ``_gather``, compiled for the layout of
 the MDP's table (``_layout``): by rows (K entries a pair, CSR for the transpose), or, for a
 large table whose successors lie far from their states (``_use_blocks``), by blocks of rows
@@ -59,6 +63,7 @@ except ImportError:  # pragma: no cover
 
 __all__ = [
     "OccupancyOperator",
+    "anderson_differences",
     "backward_induction",
     "enabled",
     "expected_next",
@@ -66,6 +71,7 @@ __all__ = [
     "log_softmax",
     "log_softmax_backward",
     "push",
+    "soft_backup",
     "soft_sweep",
     "valid_policy",
 ]
@@ -391,16 +397,17 @@ if numba is not None:
         inv_tau: Any,
         term_ptr: Any,
         term_idx: Any,
+        last: Any,
         values: Any,
         q_out: Any,
         log_pi: Any,
     ) -> None:  # pragma: no cover
-        # values (H, S), q_out and log_pi (H, S, A); r is −inf on disallowed actions.
+        # values (H, S), q_out and log_pi (H, S, A) from V_H = last (S,); r is −inf on
+        # disallowed actions.
         horizon, n_states, n_actions = q_out.shape[0], q_out.shape[1], len(actions)
         n_chunks = (n_states + chunk - 1) // chunk
         # As in _soft_sweep: x holds q, then (q − max q)/τ, e its exponentials.
         x_all, e_all, scratch_all, by_state = _buffers(n_states, n_actions, values.dtype)
-        zeros = np.zeros(n_states, values.dtype)
         t0, t1, t2, t3 = forward
         r_flat = r.reshape(-1)
         for t in range(horizon - 1, -1, -1):
@@ -410,8 +417,7 @@ if numba is not None:
                 e = e_all[lo * n_actions : hi * n_actions]
                 scratch = scratch_all[lo * n_actions : hi * n_actions]
                 total, log_total = by_state[0, lo:hi], by_state[1, lo:hi]
-                # V_H = 0: the last step's backup reads the zero row instead.
-                v_next = values[t + 1] if t + 1 < horizon else zeros
+                v_next = values[t + 1] if t + 1 < horizon else last
                 q_t = q_out[t]
                 _gather(
                     t0, t1, t2, t3, c, lo * n_actions, hi * n_actions, v_next, x, 0, r_flat, gamma
@@ -546,6 +552,55 @@ if numba is not None:
                     out[i, a] = (g[i, a] - e[j + a] * total) * inv_tau
 
     @_jit
+    def _anderson_differences(
+        chunk: Any,
+        image: Any,
+        x: Any,
+        previous_image: Any,
+        previous_residual: Any,
+        residual: Any,
+        d_images: Any,
+        d_residuals: Any,
+        head: Any,
+        count: Any,
+    ) -> Any:  # pragma: no cover
+        # residual = image − x; for count > 0 also the newest differences, in row head,
+        # and the dot products of the first count rows of d_residuals with the newest row
+        # and with the residual; each chunk's part of the vectors stays in the cache
+        # between its loops. Sums in float64. The loops index 1-D slices: indexing the
+        # (m, S) arrays by row and column in the loops made the pass twice as slow.
+        n = image.shape[0]
+        n_chunks = (n + chunk - 1) // chunk
+        squares = np.zeros(n_chunks)
+        row = np.zeros((n_chunks, count))
+        rhs = np.zeros((n_chunks, count))
+        for c in prange(n_chunks):
+            lo, hi = c * chunk, min(n, (c + 1) * chunk)
+            f, new_image, old = residual[lo:hi], image[lo:hi], x[lo:hi]
+            total = 0.0
+            for i in range(hi - lo):
+                step = new_image[i] - old[i]
+                f[i] = step
+                total += step * step
+            squares[c] = total
+            if count > 0:
+                d_image, d_new = d_images[head, lo:hi], d_residuals[head, lo:hi]
+                image_before, f_before = previous_image[lo:hi], previous_residual[lo:hi]
+                for i in range(hi - lo):
+                    d_image[i] = new_image[i] - image_before[i]
+                    d_new[i] = f[i] - f_before[i]
+                for j in range(count):
+                    d = d_residuals[j, lo:hi]
+                    dot_new = 0.0
+                    dot_residual = 0.0
+                    for i in range(hi - lo):
+                        dot_new += d[i] * d_new[i]
+                        dot_residual += d[i] * f[i]
+                    row[c, j] = dot_new
+                    rhs[c, j] = dot_residual
+        return np.sqrt(squares.sum()), row.sum(axis=0), rhs.sum(axis=0)
+
+    @_jit
     def _valid_policy_rows(
         chunk: Any, policy: Any, allowed: Any, terminal: Any, atol: Any
     ) -> Any:  # pragma: no cover
@@ -598,7 +653,8 @@ class _Layout:
         return (*self.incoming_index, col, w) + ((0,) if len(self.incoming_index) == 1 else ())
 
 
-#: Tables of at least this many entries get kernels compiled for their K and A (see _axis).
+#: Tables of at least this many entries (times the horizon, if finite) get kernels compiled
+#: for their K and A (see _axis).
 _UNROLL_MIN_ENTRIES = 2**16
 #: The blocked layout (see _use_blocks): for tables of at least this many states, in
 #: blocks of at most this many rows (so that a row within its block fits 16 bits), for
@@ -615,8 +671,10 @@ def _axis(mdp: TabularMDP, n: int) -> tuple[int, ...] | np.ndarray:
     E[V(s')] takes 16-19 ms instead of 31-33 ms by rows with K a constant, and a float32
     soft sweep 22-23 ms instead of 26-29 ms with A one too); for a small table an array,
     whose length is read at run time, so that one compiled kernel serves every size (each
-    size costs a few seconds of compilation once)."""
-    if mdp.next_state.numel() >= _UNROLL_MIN_ENTRIES:
+    size costs a few seconds of compilation once). A finite horizon's kernels run all H
+    steps in one call, so its table counts H times (a MaxEnt step on a 32 × 32 grid with
+    H = 50, 25,600 entries, takes 4.0 ms instead of 5.1 ms)."""
+    if mdp.next_state.numel() * (mdp.horizon or 1) >= _UNROLL_MIN_ENTRIES:
         return (0,) * n
     return np.zeros(n, np.int8)
 
@@ -812,14 +870,38 @@ def backward_induction(
     """Finite horizon: V_t, Q_t and log π_t for t = H−1..0 from V_H = 0 ((H, S), (H, S, A),
     (H, S, A)), as ``torch_irl.planning.soft`` defines them; None where the kernels do not
     apply."""
-    if not (enabled(reward, mdp.prob) and _fits(mdp)) or mdp.horizon is None:
+    if mdp.horizon is None:
+        return None
+    return _backups(
+        mdp, reward, temperature, mdp.horizon, torch.zeros(mdp.n_states, dtype=mdp.dtype)
+    )
+
+
+def soft_backup(
+    mdp: TabularMDP, reward: torch.Tensor, values: torch.Tensor, temperature: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """One soft backup from ``values`` (S,): (V, Q, log π) ((S,), (S, A), (S, A)), as
+    ``q_backup``, ``soft_values`` and a log-softmax of Q in ``torch_irl.planning`` give
+    them, in one pass (the outputs of a discounted solve); None where the kernels do not
+    apply."""
+    if values.dtype != mdp.dtype:
+        return None
+    out = _backups(mdp, reward, temperature, 1, values)
+    return None if out is None else (out[0][0], out[1][0], out[2][0])
+
+
+def _backups(
+    mdp: TabularMDP, reward: torch.Tensor, temperature: float, horizon: int, last: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """``horizon`` soft backups from V = ``last``: (V_t, Q_t, log π_t) for t = H−1..0."""
+    if not (enabled(reward, last, mdp.prob) and _fits(mdp)):
         return None
     layout = _layout(mdp)
     r = reward.detach()
     if mdp.has_disallowed:
         r = r.masked_fill(~mdp.allowed, float("-inf"))
-    values = torch.empty(mdp.horizon, mdp.n_states, dtype=mdp.dtype)
-    q = torch.empty(mdp.horizon, mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
+    values = torch.empty(horizon, mdp.n_states, dtype=mdp.dtype)
+    q = torch.empty(horizon, mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
     log_pi = torch.empty_like(q)
     scalar = _scalar(mdp.dtype)
     _threads()
@@ -833,6 +915,7 @@ def backward_induction(
         scalar(1 / temperature),
         layout.term_ptr,
         layout.term_idx,
+        _np(last),
         values.numpy(),
         q.numpy(),
         log_pi.numpy(),
@@ -902,6 +985,57 @@ class _LogSoftmax(torch.autograd.Function):
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
         (y,) = ctx.saved_tensors
         return _log_softmax_vjp(y, grad, ctx.temperature), None
+
+
+def anderson_differences(
+    image: torch.Tensor,
+    x: torch.Tensor,
+    previous: tuple[torch.Tensor, torch.Tensor] | None,
+    residual: torch.Tensor,
+    d_images: torch.Tensor,
+    d_residuals: torch.Tensor,
+    head: int,
+    count: int,
+) -> tuple[float, torch.Tensor, torch.Tensor]:
+    """The vector work of one step of Anderson acceleration (``torch_irl.planning.anderson``)
+    in one pass: residual ← f = image − x and, with ``previous`` = (image, residual) of the
+    step before, the newest differences d_images[head] ← image − previous image and
+    d_residuals[head] ← f − previous residual.
+
+    Returns:
+        (‖f‖₂, d_residuals[:count] · d_residuals[head], d_residuals[:count] · f), the two
+        dot-product vectors float64 on the CPU and empty without ``previous``. As torch ops
+        the same reads and writes the vectors 22 times instead of 11 at count = 5.
+    """
+    tensors = [image, x, residual, d_images, d_residuals, *(previous or ())]
+    if not (enabled(*tensors) and image.dtype in (torch.float32, torch.float64)) or any(
+        t.dtype != image.dtype for t in tensors
+    ):
+        torch.sub(image, x, out=residual)
+        norm = float(residual.norm())
+        if previous is None:
+            empty = torch.zeros(0, dtype=torch.float64)
+            return norm, empty, empty
+        torch.sub(image, previous[0], out=d_images[head])
+        torch.sub(residual, previous[1], out=d_residuals[head])
+        row = (d_residuals[:count] @ d_residuals[head]).double().cpu()
+        return norm, row, (d_residuals[:count] @ residual).double().cpu()
+    before = np.zeros(0, _np(image).dtype)
+    image_before, f_before = (before, before) if previous is None else map(_np, previous)
+    _threads()
+    norm, row, rhs = _anderson_differences(
+        _chunk(len(image)),
+        _np(image),
+        _np(x),
+        image_before,
+        f_before,
+        residual.numpy(),
+        d_images.numpy(),
+        d_residuals.numpy(),
+        head,
+        count if previous is not None else 0,
+    )
+    return float(norm), torch.from_numpy(row), torch.from_numpy(rhs)
 
 
 def valid_policy(mdp: TabularMDP, policy: torch.Tensor, atol: float) -> bool | None:

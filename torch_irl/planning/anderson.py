@@ -23,6 +23,7 @@ from collections.abc import Callable
 
 import torch
 
+from torch_irl import kernels
 from torch_irl.planning.bellman import Stopping
 
 __all__ = ["ANDERSON_MEMORY", "fixed_point"]
@@ -80,22 +81,23 @@ def fixed_point(
         image, delta, size = step(x, images[n % 2])
         if rule.observe(delta, size):
             break
-        residual = torch.sub(image, x, out=residuals[n % 2])
-        norm = float(residual.norm())
+        residual = residuals[n % 2]
+        rows = 0 if previous is None else min(count + 1, memory)  # the history with this step
+        norm, row, rhs = kernels.anderson_differences(
+            image, x, previous, residual, d_images, d_residuals, head, rows
+        )
         if norm > 2 * best:  # the mixing went astray: restart from a plain step
             count = head = 0
             previous = None
-        best = min(best, norm)
-        if previous is not None:
-            torch.sub(image, previous[0], out=d_images[head])
-            torch.sub(residual, previous[1], out=d_residuals[head])
-            count = min(count + 1, memory)
-            row = (d_residuals[:count] @ d_residuals[head]).double().cpu()
+            rhs = rhs[:0]
+        elif rows:
+            count = rows
             gram[head, :count] = row
             gram[:count, head] = row
             head = (head + 1) % memory
+        best = min(best, norm)
         previous = (image, residual)
-        coef = _coefficients(gram[:count, :count], d_residuals[:count], residual)
+        coef = _coefficients(gram[:count, :count], rhs)
         if coef is None:  # nearly dependent differences: start the history again
             count = head = 0
             x = image
@@ -106,16 +108,14 @@ def fixed_point(
     return image, n
 
 
-def _coefficients(
-    gram: torch.Tensor, d_residuals: torch.Tensor, residual: torch.Tensor
-) -> torch.Tensor | None:
-    """c = argmin ‖f − ΔF c‖₂ (empty for no history), or None when ill-conditioned."""
+def _coefficients(gram: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor | None:
+    """c = argmin ‖f − ΔF c‖₂ from the Gram matrix of ΔF and rhs = ΔFᵀ f (empty for no
+    history), or None when ill-conditioned."""
     if len(gram) == 0:
         return torch.zeros(0, dtype=torch.float64)
     scale = float(gram.diagonal().max())
     if not scale > 0:
         return None
-    rhs = (d_residuals @ residual).double().cpu()
     # A relative Tikhonov term keeps the m × m solve well defined; a huge coefficient means
     # the differences are nearly dependent.
     eye = torch.eye(len(gram), dtype=gram.dtype)

@@ -54,8 +54,9 @@ def _iterate(
     max_iters: int,
     values: torch.Tensor,
     accelerate: bool,
-) -> tuple[torch.Tensor, torch.Tensor, int, bool]:
-    """Sweep soft backups from ``values`` to the fixed point; (V, Q, sweeps, converged)."""
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, int, bool]:
+    """Sweep soft backups from ``values`` to the fixed point; (V, Q, log π where the kernel
+    computed it in the same pass else None, sweeps, converged)."""
     rule = Stopping(mdp, tol, what="soft value iteration")
     sweep_reward = reward.contiguous()  # (an (S,) reward arrives as a broadcast view)
 
@@ -64,9 +65,11 @@ def _iterate(
 
     v, n = fixed_point(sweep, values, rule, max_iters, accelerate=accelerate)
     converged = rule.converged
+    fused = kernels.soft_backup(mdp, sweep_reward, v, temperature)
+    if fused is not None:
+        return *fused, n, converged
     q = q_backup(mdp, reward, v)
-    v = soft_values(mdp, q, temperature)
-    return v, q, n, converged
+    return soft_values(mdp, q, temperature), q, None, n, converged
 
 
 def _backward_induction(
@@ -109,11 +112,14 @@ class _SoftFixedPoint(torch.autograd.Function):
         info: dict[str, Any],
         accelerate: bool,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        v, q, n, converged = _iterate(mdp, reward, temperature, tol, max_iters, values, accelerate)
+        v, q, log_pi, n, converged = _iterate(
+            mdp, reward, temperature, tol, max_iters, values, accelerate
+        )
         info.update(n_iters=n, converged=converged)
         ctx.mdp, ctx.temperature, ctx.tol, ctx.max_iters = mdp, temperature, tol, max_iters
         ctx.info, ctx.accelerate = info, accelerate
-        log_pi = kernels.log_softmax(q, temperature)
+        if log_pi is None:
+            log_pi = kernels.log_softmax(q, temperature)
         ctx.save_for_backward(log_pi)
         ctx.set_materialize_grads(False)
         return v, q, log_pi
@@ -272,8 +278,11 @@ def soft_value_iteration(
             )
             n, converged = info["n_iters"], info["converged"]
         else:
-            v, q, n, converged = _iterate(mdp, r, temperature, tol, max_iters, init, False)
-            log_policy = torch.log_softmax(q / temperature, dim=-1)
+            v, q, log_policy, n, converged = _iterate(
+                mdp, r, temperature, tol, max_iters, init, False
+            )
+            if log_policy is None:
+                log_policy = torch.log_softmax(q / temperature, dim=-1)
     return PlanningResult.from_log_policy(v, q, log_policy, n_iters=n, converged=converged)
 
 
