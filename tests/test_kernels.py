@@ -127,6 +127,7 @@ def test_soft_backup_equals_the_bellman_formula(dtype, layout):
 def test_anderson_pass_equals_its_definition(dtype, with_history, path, monkeypatch):
     if path == "torch":
         monkeypatch.setenv("TORCH_IRL_KERNELS", "torch")
+    monkeypatch.setattr(kernels, "_PASS_MIN_STATES", 0)  # (compiled from 2¹⁴ states on)
     n, m, head = 10_001, 5, 3  # several chunks, the last one short
     gen = torch.Generator().manual_seed(8)
     image, x, image_before, f_before = torch.randn(4, n, generator=gen, dtype=dtype)

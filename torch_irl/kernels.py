@@ -662,6 +662,10 @@ _UNROLL_MIN_ENTRIES = 2**16
 _BLOCKED_MIN_STATES = 2**17
 _BLOCK_ROWS = 2**16
 _NEAR = 2**14
+#: Anderson's vector work runs compiled from this many states on: a compiled call costs
+#: about 55 µs however small (the dispatch and the parallel launch), the torch ops 31 µs at
+#: 25 states; at 10⁴ states the two take 73 and 81 µs.
+_PASS_MIN_STATES = 2**14
 
 
 def _axis(mdp: TabularMDP, n: int) -> tuple[int, ...] | np.ndarray:
@@ -1005,11 +1009,14 @@ def anderson_differences(
     Returns:
         (‖f‖₂, d_residuals[:count] · d_residuals[head], d_residuals[:count] · f), the two
         dot-product vectors float64 on the CPU and empty without ``previous``. As torch ops
-        the same reads and writes the vectors 22 times instead of 11 at count = 5.
+        the same reads and writes the vectors 22 times instead of 11 at count = 5, but
+        below ``_PASS_MIN_STATES`` states the compiled call's fixed cost is the larger.
     """
     tensors = [image, x, residual, d_images, d_residuals, *(previous or ())]
-    if not (enabled(*tensors) and image.dtype in (torch.float32, torch.float64)) or any(
-        t.dtype != image.dtype for t in tensors
+    if (
+        len(image) < _PASS_MIN_STATES
+        or not (enabled(*tensors) and image.dtype in (torch.float32, torch.float64))
+        or any(t.dtype != image.dtype for t in tensors)
     ):
         torch.sub(image, x, out=residual)
         norm = float(residual.norm())
