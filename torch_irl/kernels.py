@@ -22,13 +22,13 @@ temporaries:
   residual, the newest differences and their dot products) in one pass.
 
 The exponentials and logarithms run as vectorised loops (``torch_irl.vecmath``); for
-tables of 2¹⁶ entries or more (counted H times for a finite horizon H) the loops over
-the K successors of a pair and over the A actions of a state are unrolled (the kernels are
-compiled for that K and that A). Every
-kernel reads the table through one sparse product, ``_gather``, compiled for the layout of
-the MDP's table (``_layout``): by rows (K entries a pair, CSR for the transpose), or, for a
-large table whose successors lie far from their states (``_use_blocks``), by blocks of rows
-sorted by column, so that the values are read in order instead of at random.
+tables of 2¹⁶ entries or more (counted H times for a finite horizon H) the loops over the
+K successors of a pair and over the A actions of a state are unrolled (the kernels are
+compiled for that K and that A). Every kernel reads the table through one sparse product,
+``_gather``, compiled for the layout of the MDP's table (``_layout``): by rows (K entries a
+pair, CSR for the transpose), or, for a large table whose successors lie far from their
+states (``_use_blocks``), by blocks of rows sorted by column, so that the values are read in
+order instead of at random.
 
 Each function falls back to the plain torch expression (the reference, differentiable by
 autograd) when the tensors are not on the CPU, when autograd must see the operation, when
