@@ -26,10 +26,12 @@ import torch
 import yaml
 
 from torch_irl.envs import drone_world, gridworld, objectworld, random_mdp
-from torch_irl.fieldtypes import check_field_types
+from torch_irl.fieldtypes import check_field_types, short_repr, short_text
 from torch_irl.trainers.registry import TRAINERS
 
 __all__ = [
+    "MAX_YAML_DEPTH",
+    "MAX_YAML_NODES",
     "WORLD_BUILDERS",
     "ConfigError",
     "EvaluationConfig",
@@ -43,8 +45,11 @@ __all__ = [
     "WorldConfig",
     "apply_overrides",
     "config_to_dict",
+    "is_plain_name",
     "load_config",
     "parse_config",
+    "parse_yaml",
+    "read_yaml",
 ]
 
 
@@ -55,6 +60,16 @@ class ConfigError(ValueError):
 def _require(ok: bool, message: str) -> None:
     if not ok:
         raise ValueError(message)
+
+
+def is_plain_name(name: object) -> bool:
+    """Whether ``name`` names a directory inside another and nothing else: a non-empty
+    string, neither ``.`` nor ``..``, without ``/``, ``\\`` or NUL (run and sweep names)."""
+    return (
+        isinstance(name, str)
+        and name not in ("", ".", "..")
+        and not any(c in name for c in "/\\\0")
+    )
 
 
 # ------------------------------------------------------------------------------ schema
@@ -340,14 +355,13 @@ class ExperimentConfig:
         _require(0 <= self.seed < 2**32, f"seed: must be an integer in [0, 2^32), got {self.seed}")
         _require(
             re.fullmatch(r"cpu|cuda(:\d+)?|mps", self.device) is not None,
-            f"device: must be 'cpu', 'cuda', 'cuda:N' or 'mps', got {self.device!r}",
+            f"device: must be 'cpu', 'cuda', 'cuda:N' or 'mps', got {short_repr(self.device)}",
         )
         # The name becomes a directory under runs/: a name, not a path.
         _require(
-            bool(self.name)
-            and self.name not in (".", "..")
-            and not any(c in self.name for c in "/\\\0"),
-            f"name: a run name must be a plain name (no '/', '\\' or '..'), got {self.name!r}",
+            is_plain_name(self.name),
+            "name: a run name must be a plain name (no '/', '\\' or '..'), got "
+            f"{short_repr(self.name)}",
         )
 
 
@@ -381,21 +395,22 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
                 return _coerce(value, option, where)
             except ConfigError:
                 continue
-        raise ConfigError(f"{where}: expected {_type_name(annotation)}, got {value!r}")
+        raise ConfigError(f"{where}: expected {_type_name(annotation)}, got {short_repr(value)}")
     if origin is Literal:
         if value not in args:
             choices = ", ".join(repr(a) for a in args)
-            close = difflib.get_close_matches(str(value), [str(a) for a in args], n=1)
+            text = value if isinstance(value, str) else short_repr(value)
+            close = difflib.get_close_matches(short_text(text), [str(a) for a in args], n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigError(f"{where}: {value!r} is not one of {choices}{hint}")
+            raise ConfigError(f"{where}: {short_repr(value)} is not one of {choices}{hint}")
         return value
     if annotation is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{where}: expected true or false, got {short_repr(value)}")
         return value
     if annotation is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+            raise ConfigError(f"{where}: expected an integer, got {short_repr(value)}")
         return value
     if annotation is float:
         if isinstance(value, str):  # YAML 1.1 reads 1e-3 (no dot) as a string
@@ -404,20 +419,22 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             except ValueError:
                 pass
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
+            raise ConfigError(f"{where}: expected a number, got {short_repr(value)}")
         return float(value)
     if annotation is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
+            raise ConfigError(f"{where}: expected a string, got {short_repr(value)}")
         return value
     if annotation is torch.Tensor:
         try:
             return torch.tensor(value, dtype=torch.float64)
         except (TypeError, ValueError) as err:
-            raise ConfigError(f"{where}: expected a nested list of numbers, got {value!r}") from err
+            raise ConfigError(
+                f"{where}: expected a nested list of numbers, got {short_repr(value)}"
+            ) from err
     if origin in (list, tuple, Sequence) or annotation in (list, tuple):
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            raise ConfigError(f"{where}: expected a list, got {short_repr(value)}")
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
                 raise ConfigError(f"{where}: expected {len(args)} items, got {len(value)}")
@@ -430,7 +447,7 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
         return tuple(items) if origin is tuple else items
     if origin in (dict, Mapping) or annotation is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+            raise ConfigError(f"{where}: expected a mapping, got {short_repr(value)}")
         return dict(value)
     raise ConfigError(f"{where}: cannot check values of type {_type_name(annotation)}")
 
@@ -438,9 +455,10 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
 def _check_keys(data: Mapping[str, Any], valid: Sequence[str], where: str) -> None:
     for key in data:
         if key not in valid:
-            close = difflib.get_close_matches(str(key), valid, n=1)
+            name = short_text(str(key))
+            close = difflib.get_close_matches(name, valid, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
-            path = f"{where}.{key}" if where else str(key)
+            path = f"{where}.{name}" if where else name
             raise ConfigError(f"{path}: unknown key{hint} (valid keys: {', '.join(valid)})")
 
 
@@ -448,7 +466,7 @@ def _mapping(value: Any, where: str) -> Mapping[str, Any]:
     if value is None:
         return {}
     if not isinstance(value, dict):
-        raise ConfigError(f"{where}: expected a mapping of keys, got {value!r}")
+        raise ConfigError(f"{where}: expected a mapping of keys, got {short_repr(value)}")
     return value
 
 
@@ -507,11 +525,12 @@ def _world_from(data: Mapping[str, Any]) -> WorldConfig:
 def _trainer_from(data: Mapping[str, Any]) -> TrainerSection:
     data = dict(data)
     name = data.pop("name", "maxent")
-    if name not in TRAINERS:
-        close = difflib.get_close_matches(str(name), list(TRAINERS), n=1)
+    if not isinstance(name, str) or name not in TRAINERS:
+        close = difflib.get_close_matches(short_text(str(name)), list(TRAINERS), n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ConfigError(
-            f"trainer.name: unknown trainer {name!r}{hint}; registered: {', '.join(TRAINERS)}"
+            f"trainer.name: unknown trainer {short_repr(name)}{hint}; registered: "
+            f"{', '.join(TRAINERS)}"
         )
     config = _dataclass_from(TRAINERS[name].config, data, "trainer")
     return TrainerSection(name=name, config=config)
@@ -567,7 +586,7 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
     for item in overrides:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
-            raise ConfigError(f"--set {item!r}: expected key.path=value")
+            raise ConfigError(f"--set {short_repr(item)}: expected key.path=value")
         parts = key.strip().split(".")
         node = out
         for i, part in enumerate(parts[:-1]):
@@ -576,31 +595,114 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
                 raise ConfigError(f"--set {key}: {'.'.join(parts[: i + 1])} is not a section")
             node = child
         try:
-            node[parts[-1]] = yaml.safe_load(text)
+            node[parts[-1]] = parse_yaml(text)
         except yaml.YAMLError as err:
             raise ConfigError(
-                f"--set {key}: the value {text!r} is not valid YAML ({err})"
+                f"--set {short_text(key)}: the value {short_repr(text)} is not valid YAML "
+                f"({short_text(str(err))})"
             ) from None
+        except ValueError as err:  # too large
+            raise ConfigError(f"--set {short_text(key)}: {err}") from None
     return out
 
 
-def read_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML mapping.
+#: The most nodes a YAML document may expand to, an alias counted at the full size of what it
+#: repeats. A config has a few hundred; eight anchors of nine aliases each (a 1 KB file)
+#: expand to 9⁸ ≈ 4·10⁷, which no reader should build.
+MAX_YAML_NODES = 100_000
+#: The deepest nesting of a YAML document (a config nests four or five levels; the readers
+#: and checks after the parser recurse, and fail a few hundred levels down).
+MAX_YAML_DEPTH = 100
+
+
+def _measure(root: yaml.Node, limit: int) -> tuple[int, int] | None:
+    """(nodes, depth) of the document ``root`` once its aliases are expanded (nodes at most
+    ``limit + 1``: counting stops there), or None when an alias repeats a node inside
+    itself (a recursive structure). Each distinct node is visited once."""
+    sizes: dict[int, tuple[int, int]] = {}
+    open_nodes: set[int] = set()  # the nodes whose children are being counted: the path
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, counted = stack.pop()
+        children: list[yaml.Node] = []
+        if isinstance(node, yaml.SequenceNode):
+            children = list(node.value)
+        elif isinstance(node, yaml.MappingNode):
+            children = [n for pair in node.value for n in pair]
+        if counted:
+            open_nodes.discard(id(node))
+            below = [sizes[id(c)] for c in children]
+            sizes[id(node)] = (
+                min(limit + 1, 1 + sum(n for n, _ in below)),
+                1 + max((d for _, d in below), default=0),
+            )
+            continue
+        if id(node) in sizes:
+            continue
+        open_nodes.add(id(node))
+        stack.append((node, True))
+        for child in children:
+            if id(child) in open_nodes:
+                return None
+            if id(child) not in sizes:
+                stack.append((child, False))
+    return sizes[id(root)]
+
+
+def parse_yaml(text: str) -> Any:
+    """Parse one YAML document safely (``yaml.SafeLoader``), refusing one that expands past
+    :data:`MAX_YAML_NODES` nodes, nests deeper than :data:`MAX_YAML_DEPTH` or repeats itself:
+    the composed node graph is measured, every alias at the size of what it repeats, before
+    any Python value is built.
 
     Raises:
-        ConfigError: a missing file, invalid YAML (with its line number), or not a mapping.
+        yaml.YAMLError: invalid YAML.
+        ValueError: too many nodes once expanded, too deep, or a recursive alias.
+    """
+    loader = yaml.SafeLoader(text)
+    try:
+        try:
+            node = loader.get_single_node()
+        except RecursionError:  # the parser recurses once per level
+            raise ValueError(f"the YAML nests deeper than {MAX_YAML_DEPTH} levels") from None
+        if node is None:
+            return None
+        measured = _measure(node, MAX_YAML_NODES)
+        if measured is None:
+            raise ValueError("an alias repeats a node inside itself (a recursive structure)")
+        size, depth = measured
+        if size > MAX_YAML_NODES:
+            raise ValueError(
+                f"the YAML expands to more than {MAX_YAML_NODES:,} nodes once its aliases are "
+                "expanded (anchors repeated inside anchors); a config is far smaller"
+            )
+        if depth > MAX_YAML_DEPTH:
+            raise ValueError(f"the YAML nests {depth} levels deep, more than {MAX_YAML_DEPTH}")
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML mapping (with :func:`parse_yaml`'s bounds on its size and depth).
+
+    Raises:
+        ConfigError: a missing file, invalid YAML (with its line number), a document too
+            large or too deep once its aliases are expanded, or not a mapping.
     """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: no such config file")
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = parse_yaml(path.read_text(encoding="utf-8"))
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark
         line = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown line"
         raise ConfigError(f"{path}: invalid YAML at {line}: {err.problem}") from None
     except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: invalid YAML: {err}") from None
+        raise ConfigError(f"{path}: invalid YAML: {short_text(str(err))}") from None
+    except ValueError as err:  # too large, or not UTF-8
+        raise ConfigError(f"{path}: {err}") from None
     if data is None:
         return {}
     if not isinstance(data, dict):

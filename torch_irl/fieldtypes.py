@@ -4,6 +4,10 @@ YAML configs are type-checked by :mod:`torch_irl.config`; a dataclass built in P
 (``MaxEntConfig(max_steps=2.5)``) gets the same protection from :func:`check_field_types`,
 called first in its ``__post_init__``: an ``int`` field refuses 2.5 (which a loop would
 round), a ``float`` field refuses ``"1e-3"`` or ``True``, a ``bool`` field refuses 1.
+
+Error messages echo the offending value through :func:`short_repr`, which bounds what it
+writes: a value read from a file can be arbitrarily large (a YAML alias nested in aliases
+expands a 1 KB file to millions of nodes), and an error message is one line for a person.
 """
 
 from __future__ import annotations
@@ -11,9 +15,53 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
+from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["check_field_types"]
+__all__ = ["REPR_LIMIT", "check_field_types", "short_repr", "short_text"]
+
+#: The most characters of a value that an error message echoes.
+REPR_LIMIT = 200
+
+
+def short_text(text: str, limit: int = REPR_LIMIT) -> str:
+    """``text`` cut to ``limit`` characters, ending in ``…`` when cut."""
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _tokens(value: Any, limit: int) -> Iterator[str]:
+    """``repr(value)`` in pieces, so that a caller can stop early (large or cyclic values)."""
+    if isinstance(value, list | tuple):
+        left, right = ("[", "]") if isinstance(value, list) else ("(", ")")
+        yield left
+        for i, item in enumerate(value):
+            yield ", " if i else ""
+            yield from _tokens(item, limit)
+        yield "," + right if isinstance(value, tuple) and len(value) == 1 else right
+    elif isinstance(value, dict):
+        yield "{"
+        for i, (key, item) in enumerate(value.items()):
+            yield ", " if i else ""
+            yield from _tokens(key, limit)
+            yield ": "
+            yield from _tokens(item, limit)
+        yield "}"
+    elif isinstance(value, str) and len(value) > limit:
+        yield repr(value[: limit + 1])
+    else:
+        yield repr(value)
+
+
+def short_repr(value: Any, limit: int = REPR_LIMIT) -> str:
+    """``repr(value)``, cut to ``limit`` characters (ending in ``…``) without ever building
+    the whole of a long one."""
+    pieces, length = [], 0
+    for piece in _tokens(value, limit):
+        pieces.append(piece)
+        length += len(piece)
+        if length > limit:
+            break
+    return short_text("".join(pieces), limit)
 
 
 def _accepts(value: Any, annotation: Any) -> bool | None:
@@ -51,4 +99,4 @@ def check_field_types(instance: Any) -> None:
         if _accepts(value, hints[f.name]) is False:
             expected = str(hints[f.name]).replace("typing.", "").replace("<class '", "")
             expected = expected.replace("'>", "")
-            raise TypeError(f"{f.name} must be {expected}, got {value!r}")
+            raise TypeError(f"{f.name} must be {expected}, got {short_repr(value)}")

@@ -10,10 +10,12 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import re
+import textwrap
 import typing
 from pathlib import Path
 
 from torch_irl import config as cfg
+from torch_irl.fieldtypes import REPR_LIMIT
 from torch_irl.trainers.registry import TRAINERS
 
 OUT = Path(__file__).resolve().parents[1] / "configuration.md"
@@ -34,6 +36,16 @@ world: {kind: gridworld, layout: ["S..", "..G"]}
 trainer: {name: maxent, lr: 0.1}
 ```
 """
+#: The reader's bounds (torch_irl.config.parse_yaml), after the header.
+LIMITS = textwrap.fill(
+    "Configs and sweep files are read with YAML's safe loader, bounded: a document may hold "
+    f"at most {cfg.MAX_YAML_NODES:,} nodes once its aliases are expanded (each alias counted "
+    "at the size of what it repeats, so that a small file of nested anchors cannot make the "
+    f"reader build billions of values) and nest at most {cfg.MAX_YAML_DEPTH} levels; a "
+    "recursive alias is refused too. Error messages echo at most "
+    f"{REPR_LIMIT} characters of a value.",
+    width=92,
+)
 
 
 def _doc_items(doc: str | None, heading: str) -> dict[str, str]:
@@ -111,7 +123,7 @@ def _dataclass_rows(cls: type, skip: tuple[str, ...] = ()) -> list[tuple[str, st
 
 
 def reference() -> str:
-    parts = [HEADER, "\n## Top level\n\n"]
+    parts = [HEADER, "\n", LIMITS, "\n\n## Top level\n\n"]
     top = [
         r
         for r in _dataclass_rows(cfg.ExperimentConfig)
@@ -145,7 +157,9 @@ def reference() -> str:
         )
     fixed_docs = {
         "gymnasium": {
-            "id": "the Gymnasium id, e.g. `FrozenLake-v1`",
+            "id": "the Gymnasium id, e.g. `FrozenLake-v1`, looked up in Gymnasium's "
+            "registry; a `module:Env` id is refused unless the program has imported `module` "
+            "already (a config does not import code)",
             "kwargs": "keyword arguments of `gymnasium.make`",
             "discount": "γ",
             "horizon": "H, or null",

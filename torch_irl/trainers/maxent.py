@@ -30,7 +30,7 @@ from torch import nn
 
 from torch_irl.data import Demonstrations
 from torch_irl.features import check_reward_features
-from torch_irl.fieldtypes import check_field_types
+from torch_irl.fieldtypes import check_field_types, short_repr, short_text
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import (
     SoftValueIteration,
@@ -82,10 +82,10 @@ def optimizer_class(name: str) -> type[torch.optim.Optimizer]:
     table = _optimizers()
     key = name.lower()
     if key not in table:
-        close = difflib.get_close_matches(key, table, n=1)
+        close = difflib.get_close_matches(short_text(key), table, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ValueError(
-            f"unknown optimizer {name!r}{hint}; choose one of {', '.join(sorted(table))}"
+            f"unknown optimizer {short_repr(name)}{hint}; choose one of {', '.join(sorted(table))}"
         )
     return table[key]
 
