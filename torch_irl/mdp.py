@@ -96,8 +96,9 @@ class TabularMDP:
 
     Raises:
         TypeError: a tensor argument is not a tensor or has the wrong dtype.
-        ValueError: shapes, index ranges, probabilities, discount or horizon are invalid; the
-            message names the state and action concerned.
+        ValueError: shapes, index ranges, probabilities, discount or horizon are invalid (the
+            message names the state and action concerned), or ``prob`` or ``initial``
+            requires grad (gradients flow to the reward only).
     """
 
     next_state: torch.Tensor
@@ -146,6 +147,12 @@ class TabularMDP:
         for name, t in (("next_state", next_state), ("initial", initial)):
             if t.device != device:
                 raise ValueError(f"{name} is on {t.device} but prob is on {device}")
+        for name, t in (("prob", prob), ("initial", initial)):
+            if t.requires_grad:  # the kernels read NumPy views, which autograd never sees
+                raise ValueError(
+                    f"{name} requires grad, but the MDP's tensors are constants: the planners' "
+                    f"backward passes are with respect to the reward only; pass {name}.detach()"
+                )
         next_state = next_state.to(torch.int64)
         initial = initial.to(prob.dtype)
 

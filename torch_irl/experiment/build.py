@@ -6,6 +6,7 @@ coordinates its features need) surfaces here as a :class:`ConfigError` naming th
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ from torch_irl.features import (
     state_action_one_hot,
     successor_kernel_features,
 )
+from torch_irl.fieldtypes import short_repr, short_text
 from torch_irl.mdp import TabularMDP
 from torch_irl.memory import TooLarge, check_memory
 from torch_irl.planning import soft_value_iteration, value_iteration
@@ -54,6 +56,26 @@ def seeded(config: ExperimentConfig, offset: int) -> torch.Generator:
     return torch.Generator().manual_seed(config.seed * 1000 + offset)
 
 
+def _registered_id(env_id: str) -> str:
+    """A Gymnasium id to make from the registry as it stands. Gymnasium imports the module
+    of a ``module:Env`` id before looking the environment up, which would let a config
+    import (run) any installed module; such an id is refused unless the module is imported
+    already (its environments registered by the program itself).
+
+    Raises:
+        ConfigError: a ``module:Env`` id whose module is not imported, naming it.
+    """
+    module, colon, _ = env_id.partition(":")
+    if colon and module not in sys.modules:
+        raise ConfigError(
+            f"world.id: {short_repr(env_id)} would import the module {short_repr(module)} to "
+            "register its environments, and a config does not import code; import it "
+            "before building (its environments are then registered), or give a registered "
+            "id such as 'FrozenLake-v1'"
+        )
+    return env_id
+
+
 def _build_world(config: ExperimentConfig, dtype: torch.dtype) -> World:
     kind, params = config.world.kind, dict(config.world.params)
     try:
@@ -67,10 +89,13 @@ def _build_world(config: ExperimentConfig, dtype: torch.dtype) -> World:
                     "world.kind: gymnasium worlds need the 'gymnasium' extra "
                     "(pip install -e '.[gymnasium]')"
                 ) from None
+            env_id = _registered_id(params["id"])
             try:
-                env = gymnasium.make(params["id"], **params["kwargs"])
+                env = gymnasium.make(env_id, **params["kwargs"])
             except Exception as err:
-                raise ConfigError(f"world.id: cannot make {params['id']!r}: {err}") from None
+                raise ConfigError(
+                    f"world.id: cannot make {short_repr(env_id)}: {short_text(str(err))}"
+                ) from None
             return from_gymnasium(
                 env, discount=params["discount"], horizon=params["horizon"], dtype=dtype
             )

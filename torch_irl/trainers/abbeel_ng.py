@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -34,7 +34,7 @@ from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import policy_iteration, state_visitation, value_iteration
 from torch_irl.plots import convergence_curve
-from torch_irl.trainers.protocol import Logger, RewardResult, StepBudget
+from torch_irl.trainers.protocol import Logger, RewardResult, StepBudget, check_arguments
 
 __all__ = [
     "AbbeelNgConfig",
@@ -150,7 +150,8 @@ class AbbeelNgProjection(StepBudget):
     Raises:
         ValueError: an MDP with a horizon or γ = 1, features of the wrong shape, μ_E of the
             wrong length, demonstrations outside the MDP.
-        TypeError: features of another dtype than the MDP's.
+        TypeError: an argument of the wrong type, or features of another dtype than the
+            MDP's.
     """
 
     def __init__(
@@ -162,6 +163,14 @@ class AbbeelNgProjection(StepBudget):
         config: AbbeelNgConfig | None = None,
         logger: Logger | None = None,
     ) -> None:
+        check_arguments(
+            "AbbeelNgProjection",
+            mdp=(mdp, TabularMDP),
+            features=(features, torch.Tensor),
+            demos=(demos, (Demonstrations, torch.Tensor)),
+            config=(config, (AbbeelNgConfig, None)),
+            logger=(logger, (Callable, None)),
+        )
         self.config = config if config is not None else AbbeelNgConfig()
         mdp.check_discounted("Abbeel & Ng's projection method here")
         check_reward_features(features, mdp)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -34,7 +34,7 @@ from torch_irl.data import Demonstrations
 from torch_irl.features import check_finite_features
 from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
-from torch_irl.trainers.protocol import Logger, PolicyOnly
+from torch_irl.trainers.protocol import Logger, PolicyOnly, check_arguments, fit_stop
 
 __all__ = [
     "ApprenticeshipConfig",
@@ -295,7 +295,8 @@ class RBFLogisticApprenticeship:
     Raises:
         ValueError: features that are not (S, A, F), empty demonstrations, samples with a
             single distinct action, or a split that leaves a side empty.
-        TypeError: features of another dtype than the MDP's.
+        TypeError: an argument of the wrong type, or features of another dtype than the
+            MDP's.
     """
 
     def __init__(
@@ -308,9 +309,16 @@ class RBFLogisticApprenticeship:
         logger: Logger | None = None,
         generator: torch.Generator | None = None,
     ) -> None:
+        check_arguments(
+            "RBFLogisticApprenticeship",
+            mdp=(mdp, TabularMDP),
+            features=(features, torch.Tensor),
+            demos=(demos, Demonstrations),
+            config=(config, (ApprenticeshipConfig, None)),
+            logger=(logger, (Callable, None)),
+            generator=(generator, (torch.Generator, None)),
+        )
         self.config = config if config is not None else ApprenticeshipConfig()
-        if not isinstance(features, torch.Tensor):
-            raise TypeError(f"features must be a torch.Tensor, got {type(features).__name__}")
         if features.ndim != 3 or tuple(features.shape[:2]) != (mdp.n_states, mdp.n_actions):
             raise ValueError(
                 f"the apprenticeship learner needs state-action features (S, A, F) with "
@@ -462,7 +470,7 @@ class RBFLogisticApprenticeship:
     def fit(self, steps: int | None = None) -> ApprenticeshipResult:
         """Solve the remaining path points (at most ``steps`` more now), warm-starting each
         from the previous solution, then choose the best on the hold-out split."""
-        stop = self.total_steps if steps is None else min(self.total_steps, self.step + steps)
+        stop = fit_stop(self.step, self.total_steps, steps)
         while self.step < stop:
             start_time = time.perf_counter()
             start = (

@@ -17,7 +17,7 @@ HiGHS solves it.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
@@ -28,7 +28,7 @@ from torch_irl.data import Demonstrations
 from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import value_iteration
-from torch_irl.trainers.protocol import Logger, RewardResult
+from torch_irl.trainers.protocol import Logger, RewardResult, check_arguments, fit_stop
 
 __all__ = [
     "LP_MAX_STATES",
@@ -315,6 +315,13 @@ class LinearProgrammingIRL:
         config: LPIRLConfig | None = None,
         logger: Logger | None = None,
     ) -> None:
+        check_arguments(
+            "LinearProgrammingIRL",
+            mdp=(mdp, TabularMDP),
+            expert=(expert, (torch.Tensor, Demonstrations)),
+            config=(config, (LPIRLConfig, None)),
+            logger=(logger, (Callable, None)),
+        )
         self.config = config if config is not None else LPIRLConfig()
         _check_mdp(mdp, self.config.max_states)
         if isinstance(expert, Demonstrations):
@@ -333,7 +340,7 @@ class LinearProgrammingIRL:
         Raises:
             RuntimeError: HiGHS failed.
         """
-        if self._reward is None and (steps is None or steps > 0):
+        if self._reward is None and fit_stop(self.step, 1, steps) > self.step:
             cfg = self.config
             solution = lp_irl(
                 self.mdp, self.actions, r_max=cfg.r_max, l1=cfg.l1, max_states=cfg.max_states

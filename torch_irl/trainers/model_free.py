@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -29,7 +29,7 @@ from torch_irl.data import Demonstrations
 from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning.bellman import greedy_policy
-from torch_irl.trainers.protocol import Logger, PolicyOnly
+from torch_irl.trainers.protocol import Logger, PolicyOnly, check_arguments, fit_stop
 
 __all__ = [
     "SARSA",
@@ -189,6 +189,7 @@ class TemporalDifference:
 
     Raises:
         ValueError: ``expert_q`` without demonstrations, or an invalid reward.
+        TypeError: an argument of the wrong type.
     """
 
     #: "sarsa" bootstraps on the next action taken, "q_learning" on the best one.
@@ -204,6 +205,15 @@ class TemporalDifference:
         logger: Logger | None = None,
         generator: torch.Generator | None = None,
     ) -> None:
+        check_arguments(
+            type(self).__name__,
+            mdp=(mdp, TabularMDP),
+            reward=(reward, torch.Tensor),
+            config=(config, (TDConfig, None)),
+            demos=(demos, (Demonstrations, None)),
+            logger=(logger, (Callable, None)),
+            generator=(generator, (torch.Generator, None)),
+        )
         self.config = cfg = config if config is not None else TDConfig()
         self.mdp, self.logger = mdp, logger
         self.reward = mdp.check_reward(reward).detach()
@@ -312,7 +322,7 @@ class TemporalDifference:
 
     def fit(self, steps: int | None = None) -> TDResult:
         """Run episodes until all have completed (at most ``steps`` more trainer steps now)."""
-        stop = self.total_steps if steps is None else min(self.total_steps, self.step + steps)
+        stop = fit_stop(self.step, self.total_steps, steps)
         while self.step < stop and not self.done:
             start_time = time.perf_counter()
             first, env_before = len(self.returns), self.env_steps

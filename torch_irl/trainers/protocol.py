@@ -10,10 +10,65 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-__all__ = ["Logger", "PolicyOnly", "RewardResult", "StepBudget", "Trainer", "TrainerResult"]
+__all__ = [
+    "Logger",
+    "PolicyOnly",
+    "RewardResult",
+    "StepBudget",
+    "Trainer",
+    "TrainerResult",
+    "check_arguments",
+    "fit_stop",
+]
 
 #: ``logger(step, metrics)``: called by a trainer after every step.
 Logger = Callable[[int, Mapping[str, float]], None]
+
+
+def _type_name(kind: Any) -> str:
+    if kind is None:
+        return "None"
+    if kind is Callable:
+        return "callable"
+    names = {torch.Tensor: "torch.Tensor", torch.Generator: "torch.Generator"}
+    return names.get(kind, "torch.nn.Module" if kind is torch.nn.Module else kind.__name__)
+
+
+def check_arguments(trainer: str, **arguments: tuple[Any, Any]) -> None:
+    """Refuse a trainer's constructor arguments of the wrong type, before any is used.
+
+    Args:
+        trainer: the trainer's class name, for the message.
+        arguments: ``name=(value, expected)``, ``expected`` a type or a tuple of types, in
+            which ``None`` admits None.
+
+    Raises:
+        TypeError: ``MaxEntIRL: config must be a MaxEntConfig or None, got dict``.
+    """
+    for name, (value, expected) in arguments.items():
+        kinds = expected if isinstance(expected, tuple) else (expected,)
+        if value is None and None in kinds:
+            continue
+        if not isinstance(value, tuple(k for k in kinds if k is not None)):
+            wanted = " or ".join(_type_name(k) for k in kinds)
+            raise TypeError(f"{trainer}: {name} must be a {wanted}, got {type(value).__name__}")
+
+
+def fit_stop(step: int, total: int, steps: int | None) -> int:
+    """The step a ``fit(steps)`` call runs to: ``steps`` more than ``step`` (None: all),
+    within ``total``; every trainer's ``fit`` goes through it.
+
+    Raises:
+        TypeError: ``steps`` is not an integer or None.
+        ValueError: ``steps`` is negative.
+    """
+    if steps is None:
+        return total
+    if isinstance(steps, bool) or not isinstance(steps, int):
+        raise TypeError(f"steps must be an integer or None, got {type(steps).__name__}")
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0 (0: the current result), got {steps}")
+    return min(total, step + steps)
 
 
 class TrainerResult(Protocol):
@@ -77,9 +132,9 @@ class StepBudget(ABC):
         """Why training stopped (or where it stands), in one line."""
 
     def stop_at(self, steps: int | None) -> int:
-        """The step a ``fit(steps)`` call runs to: ``steps`` more, within ``max_steps``."""
-        limit = int(self.config.max_steps)
-        return limit if steps is None else min(limit, self.step + steps)
+        """The step a ``fit(steps)`` call runs to: ``steps`` more, within ``max_steps``
+        (:func:`fit_stop`)."""
+        return fit_stop(self.step, int(self.config.max_steps), steps)
 
     def outcome(self) -> dict[str, Any]:
         """The result fields every such trainer reports: ``history``, ``converged``,
