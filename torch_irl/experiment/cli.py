@@ -108,7 +108,7 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
         if args.summarise is not None:
             if args.sweep is not None:
                 raise SweepError("--summarise DIR reads DIR's sweep; give no sweep file with it")
-            table = summarise(args.summarise)
+            table = summarise(args.summarise, announce=print)
             failed = sum(r["status"] == "failed" for r in table["trials"])
         else:
             if args.sweep is None:
@@ -127,6 +127,10 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
     except SweepError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # a full disk, a directory made read-only mid-sweep, ...
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"error: {where}{err.strerror or err}", file=sys.stderr)
+        return 1
     statuses = [r["status"] for r in table["trials"]]
     print(f"{statuses.count('done')} of {len(statuses)} trials done, {failed} failed")
     return 1 if failed or statuses.count("done") < len(statuses) else 0

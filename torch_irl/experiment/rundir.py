@@ -68,21 +68,24 @@ def is_empty(run_dir: Path) -> bool:
 
 
 class RunLock:
-    """An exclusive, non-blocking lock on a run directory, as a context manager.
+    """An exclusive, non-blocking lock on a run directory, as a context manager (a sweep
+    directory too: ``what`` and ``instead`` word the refusal).
 
     Raises (on entry):
         RunDirectoryError: another process holds the lock (its PID is named), or the
             directory is not a writable directory.
     """
 
-    def __init__(self, run_dir: Path) -> None:
-        self.run_dir = run_dir
+    def __init__(
+        self, run_dir: Path, *, what: str = "run directory", instead: str = "another --run-dir"
+    ) -> None:
+        self.run_dir, self.what, self.instead = run_dir, what, instead
         self._file: IO[str] | None = None
 
     def __enter__(self) -> RunLock:
         path = self.run_dir / LOCK_NAME
         if not self.run_dir.is_dir():
-            raise RunDirectoryError(f"run directory {self.run_dir} is not a directory")
+            raise RunDirectoryError(f"{self.what} {self.run_dir} is not a directory")
         try:
             f = open(path, "a+", encoding="utf-8")
         except OSError as err:
@@ -94,8 +97,8 @@ class RunLock:
             holder = f.read().strip() or "unknown"
             f.close()
             raise RunDirectoryError(
-                f"run directory {self.run_dir} is in use by process {holder}; wait for it to "
-                "finish or choose another --run-dir"
+                f"{self.what} {self.run_dir} is in use by process {holder}; wait for it to "
+                f"finish or choose {self.instead}"
             ) from None
         f.seek(0)
         f.truncate()

@@ -3,27 +3,52 @@
 Each trial is an ordinary run directory ``<root>/<sweep>/<trial>/``, written by the same
 ``run`` as ``train.py``; a trial whose directory already holds a run is resumed (a finished
 one is left untouched), so re-running a sweep skips what is done and continues what was
-interrupted. A trial that fails is recorded with its error and the others go on.
+interrupted. A trial that fails is recorded with its error and the others go on. The sweep
+directory is locked for the sweep's lifetime (the run directories' ``RunLock``), and
+``state.json`` records a hash of the trials, so that ``--summarise`` can tell when the sweep
+file was edited since.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import subprocess
+import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from torch_irl.config import config_to_dict
+from torch_irl.config import config_to_dict, is_plain_name
+from torch_irl.experiment.rundir import RunDirectoryError, RunLock
+from torch_irl.fieldtypes import short_repr, short_text
 from torch_irl.files import atomic_write_text
-from torch_irl.sweep.spec import SweepError, SweepSpec, Trial, load_sweep
+from torch_irl.sweep.spec import SweepError, SweepSpec, Trial, load_sweep, trials_hash
 from torch_irl.sweep.summary import write_outputs
 
-__all__ = ["RAY_MISSING", "load_state", "run_sweep"]
+__all__ = [
+    "CONNECT_TIMEOUT_S",
+    "PROGRESS_EVERY_S",
+    "RAY_MISSING",
+    "SweepState",
+    "load_state",
+    "run_sweep",
+]
 
 #: What to install when Ray is missing.
 RAY_MISSING = "the sweep command needs Ray: pip install -e '.[ray]' (or pip install 'ray>=2.9')"
+#: Seconds to wait for a Ray cluster to answer at ``--address``.
+CONNECT_TIMEOUT_S = 30.0
+#: Default seconds between progress lines while no trial finishes.
+PROGRESS_EVERY_S = 60.0
+#: Connects to the cluster at ``sys.argv[1]`` and leaves (run in a child process).
+_PROBE = (
+    "import sys, ray; ray.init(address=sys.argv[1], log_to_driver=False, "
+    "configure_logging=False); ray.shutdown()"
+)
 
 
 def _run_trial(config: dict[str, Any], source: str, run_dir: str, threads: int) -> dict[str, Any]:
@@ -51,41 +76,146 @@ def _run_trial(config: dict[str, Any], source: str, run_dir: str, threads: int) 
     return {"ok": True, "seconds": time.perf_counter() - start, "skipped": finished}
 
 
+@dataclass(frozen=True)
+class SweepState:
+    """A sweep directory's ``state.json``, checked against its sweep file.
+
+    Attributes:
+        spec: the sweep file, read again.
+        trials: its trials, checked.
+        errors: the failed trials' errors, by trial name.
+        seconds: the finished trials' wall times, by trial name.
+    """
+
+    spec: SweepSpec
+    trials: list[Trial]
+    errors: dict[str, str]
+    seconds: dict[str, float]
+
+
+def _state_problem(state: Any) -> str | None:
+    """What is wrong with a parsed ``state.json`` (None: nothing)."""
+    if not isinstance(state, dict):
+        return f"expected a JSON object, got {type(state).__name__}"
+    if not isinstance(state.get("source"), str):
+        return "source: expected the sweep file's path"
+    for key, kind in (("errors", str), ("seconds", int | float)):
+        table = state.get(key)
+        if not isinstance(table, dict) or not all(
+            isinstance(v, kind) and not isinstance(v, bool) for v in table.values()
+        ):
+            what = "error messages" if kind is str else "numbers of seconds"
+            return f"{key}: expected a mapping of trial names to {what}"
+    if not isinstance(state.get("spec_hash", ""), str):
+        return "spec_hash: expected a string"
+    return None
+
+
 def _read_state(sweep_dir: Path) -> dict[str, Any]:
     path = sweep_dir / "state.json"
     if not path.is_file():
         raise SweepError(f"{sweep_dir}: not a sweep directory (no state.json)")
-    state: dict[str, Any] = json.loads(path.read_text())
-    return state
+    try:
+        state = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:  # truncated, not UTF-8, unreadable
+        raise SweepError(f"{path}: not a readable sweep state ({short_text(str(err))})") from None
+    problem = _state_problem(state)
+    if problem is not None:
+        raise SweepError(f"{path}: not a sweep state: {problem}")
+    return dict(state)
 
 
-def load_state(sweep_dir: Path) -> tuple[SweepSpec, dict[str, str], dict[str, float]]:
-    """(spec, errors, seconds) of a sweep directory, from its ``state.json``."""
+def load_state(sweep_dir: Path) -> SweepState:
+    """A sweep directory's state, with its sweep file read again and its trials checked.
+
+    Raises:
+        SweepError: no ``state.json``, one that is unreadable or incomplete, a sweep file
+            that is gone or invalid, or trials that differ from those the sweep ran (the
+            sweep file or its base config was edited since: the ``spec_hash`` it recorded
+            differs).
+    """
     state = _read_state(sweep_dir)
-    return load_sweep(state["source"]), dict(state["errors"]), dict(state["seconds"])
+    spec = load_sweep(state["source"])
+    trials = spec.trials()
+    recorded, now = state.get("spec_hash"), trials_hash(trials)
+    if recorded is not None and recorded != now:
+        raise SweepError(
+            f"{sweep_dir}: the sweep file {spec.source} (or its base config) has changed since "
+            f"this sweep ran (trials hash {recorded[:12]}… then, {now[:12]}… now): its table "
+            "would mix trials of both; run the sweep again to bring the trials up to date, or "
+            "restore the file"
+        )
+    return SweepState(spec, trials, dict(state["errors"]), dict(state["seconds"]))
 
 
 def _save_state(
-    sweep_dir: Path, spec: SweepSpec, errors: dict[str, str], seconds: dict[str, float]
+    sweep_dir: Path,
+    spec: SweepSpec,
+    digest: str,
+    errors: dict[str, str],
+    seconds: dict[str, float],
 ) -> None:
-    state = {"source": str(Path(spec.source).resolve()), "errors": errors, "seconds": seconds}
+    state = {
+        "source": str(Path(spec.source).resolve()),
+        "spec_hash": digest,
+        "errors": errors,
+        "seconds": seconds,
+    }
     atomic_write_text(sweep_dir / "state.json", json.dumps(state, indent=1) + "\n")
 
 
+def _inside(directory: Path, name: str) -> Path:
+    """``directory / name``, refused unless ``name`` is a plain name (so that every path a
+    sweep writes is inside its directory)."""
+    if not is_plain_name(name):
+        raise SweepError(f"{short_repr(name)} is not a plain name; it would leave {directory}")
+    return directory / name
+
+
+def _check_directory(sweep_dir: Path) -> None:
+    """Refuse a sweep directory that cannot be one: it, or the first part of its path that
+    exists, is not a directory (``--root`` naming a file)."""
+    existing = next((p for p in (sweep_dir, *sweep_dir.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise SweepError(
+            f"cannot create the sweep directory {sweep_dir}: {existing} is not a directory"
+        )
+
+
 def _check_reachable(address: str) -> None:
-    """Refuse an address whose port does not answer within 5 s (Ray itself retries for
-    minutes)."""
+    """Refuse an address whose port does not answer within 5 s, then one where no Ray
+    answers within :data:`CONNECT_TIMEOUT_S` (Ray itself retries for many minutes against a
+    port that is open but not Ray's). The second test connects in a child process, which can
+    be stopped."""
     import socket
 
-    if address == "auto":
-        return
-    host, _, port = address.removeprefix("ray://").rpartition(":")
-    if not host or not port.isdigit():
-        raise SweepError(f"--address {address!r}: expected auto, HOST:PORT or ray://HOST:PORT")
+    if address != "auto":
+        host, _, port = address.removeprefix("ray://").rpartition(":")
+        if not host or not port.isdigit():
+            raise SweepError(
+                f"--address {short_repr(address)}: expected auto, HOST:PORT or ray://HOST:PORT"
+            )
+        try:
+            socket.create_connection((host, int(port)), timeout=5).close()
+        except OSError as err:
+            raise SweepError(f"cannot connect to the Ray cluster at {address!r}: {err}") from None
     try:
-        socket.create_connection((host, int(port)), timeout=5).close()
-    except OSError as err:
-        raise SweepError(f"cannot connect to the Ray cluster at {address!r}: {err}") from None
+        probe = subprocess.run(
+            [sys.executable, "-c", _PROBE, address],
+            capture_output=True,
+            text=True,
+            timeout=CONNECT_TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired:
+        raise SweepError(
+            f"cannot connect to the Ray cluster at {address!r}: no Ray answered within "
+            f"{CONNECT_TIMEOUT_S:g} s (give a Ray head's GCS address, HEAD:6379 by default, or "
+            "ray://HEAD:10001 for Ray Client)"
+        ) from None
+    if probe.returncode != 0:
+        lines = [line.strip() for line in probe.stderr.splitlines() if line.strip()]
+        reason = short_text(lines[-1]) if lines else f"exit status {probe.returncode}"
+        raise SweepError(f"cannot connect to the Ray cluster at {address!r}: {reason}")
 
 
 def _connect(address: str | None, n_cpus: int | None) -> Any:
@@ -112,6 +242,21 @@ def _connect(address: str | None, n_cpus: int | None) -> Any:
     return ray
 
 
+def _check_threads(ray: Any, threads: int, local: bool) -> None:
+    """Refuse ``threads`` above every node's CPUs: a trial asks Ray for ``threads`` CPUs on
+    one node, so no trial could ever start (Ray would wait for such a node forever)."""
+    largest = max(
+        (float(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n.get("Alive")), default=0.0
+    )
+    if threads > largest:
+        more = f", or --cpus {threads} or more" if local else ""
+        raise SweepError(
+            f"--threads {threads}: a trial takes {threads} CPUs on one node, but the largest "
+            f"node has {largest:g}, so no trial could start; give --threads "
+            f"{max(1, int(largest))} or fewer{more}"
+        )
+
+
 def _eta(done: int, total: int, elapsed: float) -> str:
     if not done:
         return "ETA unknown"
@@ -127,8 +272,12 @@ def run_sweep(
     n_cpus: int | None = None,
     threads: int = 1,
     announce: Callable[[str], None] | None = None,
+    progress_every: float = PROGRESS_EVERY_S,
 ) -> dict[str, Any]:
     """Run (or continue) every trial of a sweep; write its table and figure.
+
+    The sweep directory is locked for the sweep's lifetime (``flock`` on its ``.lock``,
+    which holds the sweep's PID): a second sweep into it is refused, naming that PID.
 
     Args:
         spec: the checked sweep file.
@@ -136,37 +285,95 @@ def run_sweep(
         address: a Ray cluster (``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``); None starts
             Ray on this machine. On a cluster, ``root`` must be storage every node shares.
         n_cpus: this machine's CPUs for a local Ray (default all): one trial per CPU.
-        threads: torch and numba threads per trial.
+        threads: torch and numba threads per trial (and the CPUs Ray gives it); at most
+            the CPUs of the largest node.
         announce: one-line progress messages (None: silent).
+        progress_every: seconds between progress lines while no trial finishes.
 
     Returns:
         The content of ``sweep.json``; ``["failed"]`` counts the failed trials.
 
     Raises:
-        SweepError: a bad trial config (nothing is run), Ray missing or unreachable.
+        SweepError: a bad trial config (nothing is run), a sweep directory that cannot be
+            created or is in use by another sweep, Ray missing or unreachable, ``threads``
+            more than any node's CPUs.
     """
     say = announce or (lambda message: None)
     trials = spec.trials()  # every config checked before anything runs or is written
+    sweep_dir = _inside(root, spec.name)
+    for t in trials:  # every path the sweep writes, checked before Ray starts
+        _inside(sweep_dir, t.name)
+    _check_directory(sweep_dir)
     ray = _connect(address, n_cpus)
-    sweep_dir = root / spec.name
-    sweep_dir.mkdir(parents=True, exist_ok=True)
+    _check_threads(ray, threads, local=address is None)
+    try:
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise SweepError(
+            f"cannot create the sweep directory {sweep_dir}: {err.strerror or err}"
+        ) from None
+    with contextlib.ExitStack() as stack:
+        try:
+            stack.enter_context(
+                RunLock(sweep_dir, what="sweep directory", instead="another --root")
+            )
+        except RunDirectoryError as err:  # another sweep runs into it
+            raise SweepError(str(err)) from None
+        return _run_locked(spec, trials, sweep_dir, ray, threads, say, progress_every)
+
+
+def _progress(done: int, total: int, failed: int, pending: int, slots: int, start: float) -> str:
+    elapsed = time.perf_counter() - start
+    return (
+        f"[{done}/{total} finished, {failed} failed, {pending} to go "
+        f"({min(pending, slots)} running), {_eta(done, total, elapsed)}]"
+    )
+
+
+def _run_locked(
+    spec: SweepSpec,
+    trials: list[Trial],
+    sweep_dir: Path,
+    ray: Any,
+    threads: int,
+    say: Callable[[str], None],
+    progress_every: float,
+) -> dict[str, Any]:
+    """:func:`run_sweep` once the sweep directory is locked."""
+    digest = trials_hash(trials)
     errors: dict[str, str] = {}  # a re-run tries failed trials again
     # Trial times of an earlier run (for the ETA); the sweep file itself is parsed already.
-    earlier = (sweep_dir / "state.json").is_file()
-    seconds: dict[str, float] = dict(_read_state(sweep_dir)["seconds"]) if earlier else {}
-    _save_state(sweep_dir, spec, errors, seconds)
+    seconds: dict[str, float] = {}
+    if (sweep_dir / "state.json").is_file():
+        try:
+            earlier = _read_state(sweep_dir)
+        except SweepError as err:
+            say(f"note: {err}; it is written anew")
+        else:
+            seconds = dict(earlier["seconds"])
+            if earlier.get("spec_hash", digest) != digest:
+                say(
+                    f"note: the trials of {spec.source} have changed since {sweep_dir} last "
+                    "ran; a trial already there whose config changed fails to resume, naming "
+                    "the keys"
+                )
+    _save_state(sweep_dir, spec, digest, errors, seconds)
     remote = ray.remote(num_cpus=threads)(_run_trial)
     by_ref: dict[Any, Trial] = {}
     for t in trials:
         config = config_to_dict(t.config)
-        ref = remote.remote(config, t.config.source, str((sweep_dir / t.name).resolve()), threads)
+        run_dir = _inside(sweep_dir, t.name).resolve()
+        ref = remote.remote(config, t.config.source, str(run_dir), threads)
         by_ref[ref] = t
     slots = max(1, int(ray.cluster_resources().get("CPU", 1) // threads))
     say(f"sweep {spec.name}: {len(trials)} trials in {sweep_dir}, {slots} at a time")
     start = time.perf_counter()
     pending, done, failed = list(by_ref), 0, 0
     while pending:
-        ready, pending = ray.wait(pending, num_returns=1)
+        ready, pending = ray.wait(pending, num_returns=1, timeout=progress_every)
+        if not ready:  # a line now and then, so that a long trial does not look like a hang
+            say(f"{_progress(done, len(trials), failed, len(pending), slots, start)} running")
+            continue
         t = by_ref[ready[0]]
         result = ray.get(ready[0])
         done += 1
@@ -179,14 +386,10 @@ def run_sweep(
             failed += 1
             errors[t.name] = result["error"]
             outcome = f"FAILED: {result['error']}"
-        _save_state(sweep_dir, spec, errors, seconds)
+        _save_state(sweep_dir, spec, digest, errors, seconds)
         write_outputs(spec, sweep_dir, trials, errors, seconds, figure=False)  # the tables so far
-        running = min(len(pending), slots)
-        say(
-            f"[{done}/{len(trials)} finished, {failed} failed, {len(pending)} to go "
-            f"({running} running), {_eta(done, len(trials), time.perf_counter() - start)}] "
-            f"{t.name}: {outcome}"
-        )
-    table = write_outputs(spec, sweep_dir, trials, errors, seconds)
+        progress = _progress(done, len(trials), failed, len(pending), slots, start)
+        say(f"{progress} {t.name}: {outcome}")
+    table = write_outputs(spec, sweep_dir, trials, errors, seconds, announce=say)
     table["failed"] = failed
     return table

@@ -6,17 +6,28 @@ runs: one bad value fails the whole sweep with the trial and the key named.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
+import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torch_irl.config import ConfigError, ExperimentConfig, load_config, read_yaml
+from torch_irl.config import (
+    ConfigError,
+    ExperimentConfig,
+    config_to_dict,
+    is_plain_name,
+    load_config,
+    read_yaml,
+)
+from torch_irl.fieldtypes import short_repr, short_text
 
 __all__ = [
+    "MAX_TRIALS",
     "SWEEP_KEYS",
     "FigureSpec",
     "SweepError",
@@ -25,7 +36,12 @@ __all__ = [
     "load_sweep",
     "sweep_reference",
     "trial_name",
+    "trials_hash",
 ]
+
+#: The most trials a sweep file may hold (grid sizes × zipped rows × seeds), counted before
+#: any is expanded: a grid of a few long lists multiplies to millions.
+MAX_TRIALS = 10_000
 
 
 class SweepError(ValueError):
@@ -34,17 +50,20 @@ class SweepError(ValueError):
 
 #: The keys of a sweep file and what each holds.
 SWEEP_KEYS = {
-    "name": "the sweep's name: its directory under the runs root (default: the file's stem)",
+    "name": "the sweep's name: its directory under the runs root, a plain name "
+    "([A-Za-z0-9._-], not `.` or `..`; default: the file's stem)",
     "base": "the base config file, relative to the sweep file",
-    "grid": "override key → list of values; every combination is a trial (the key `base` "
-    "sweeps over config files)",
+    "grid": "override key → list of values (config values, not mappings: a key, not a "
+    "section); every combination is a trial (the key `base` sweeps over config files); at "
+    f"most {MAX_TRIALS:,} trials in all",
     "zip": "override key → list of values, all of one length, varied together (one value "
     "of each per trial), combined with the grid",
     "seeds": "the number of seeds (0, 1, …, n − 1) or a list of seeds; each grid point runs "
     "once per seed",
     "set": "overrides applied to every trial, as --set takes them (`key=value`)",
     "figure": "`metric` (default eval/evd) drawn against `x` (default the first grid key), "
-    "one line per value of the other keys; `log_x` for a log axis",
+    "one line per value of the other keys; `log_x` for a log axis. A metric that no finished "
+    "trial has draws nothing and is warned about, with the metrics that exist",
 }
 _FIGURE_KEYS = ("metric", "x", "log_x")
 
@@ -150,6 +169,18 @@ def trial_name(point: Mapping[str, Any], seed: int) -> str:
     return re.sub(r"[^A-Za-z0-9._=-]+", "_", "__".join(parts)).strip("_")
 
 
+def trials_hash(trials: Sequence[Trial]) -> str:
+    """A SHA-256 of what the trials run: their names, grid points, seeds and resolved configs
+    (so an edit of the sweep file's grid, zip, seeds or set, or of its base config, changes
+    it; the figure does not)."""
+    content = [
+        {"name": t.name, "point": t.point, "seed": t.seed, "config": config_to_dict(t.config)}
+        for t in trials
+    ]
+    text = json.dumps(content, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 def _values(data: Any, where: str) -> dict[str, list[Any]]:
     if data is None:
         return {}
@@ -158,19 +189,33 @@ def _values(data: Any, where: str) -> dict[str, list[Any]]:
     out: dict[str, list[Any]] = {}
     for key, values in data.items():
         if not isinstance(values, list):
-            raise SweepError(f"{where}.{key}: expected a list of values, got {values!r}")
+            raise SweepError(f"{where}.{key}: expected a list of values, got {short_repr(values)}")
         if not values:
             raise SweepError(f"{where}.{key}: the list of values is empty")
+        section = next((v for v in values if isinstance(v, dict)), None)
+        if section is not None:
+            # A column of the tables holds one value; a mapping is a section of keys.
+            raise SweepError(
+                f"{where}.{key}: {short_repr(section)} is a mapping: a swept key names one "
+                f"config key, not a section; sweep the keys inside it ({key}.KEY), or whole "
+                "config files with the key base"
+            )
         out[str(key)] = values
     return out
 
 
 def _seeds(value: Any, where: str) -> tuple[int, ...]:
     if isinstance(value, bool):
-        raise SweepError(f"{where}: expected a number of seeds or a list of seeds, got {value!r}")
+        raise SweepError(
+            f"{where}: expected a number of seeds or a list of seeds, got {short_repr(value)}"
+        )
     if isinstance(value, int):
         if value < 1:
             raise SweepError(f"{where}: the number of seeds must be >= 1, got {value}")
+        if value > MAX_TRIALS:
+            raise SweepError(
+                f"{where}: {value:,} seeds, more than the {MAX_TRIALS:,} trials a sweep may hold"
+            )
         return tuple(range(value))
     if (
         isinstance(value, list)
@@ -178,12 +223,29 @@ def _seeds(value: Any, where: str) -> tuple[int, ...]:
         and all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < 2**32 for s in value)
     ):
         if len(set(value)) != len(value):
-            raise SweepError(f"{where}: the seeds repeat: {value}")
+            raise SweepError(f"{where}: the seeds repeat: {short_repr(value)}")
         return tuple(value)
     raise SweepError(
         f"{where}: expected a number of seeds or a non-empty list of seeds in [0, 2^32), got "
-        f"{value!r}"
+        f"{short_repr(value)}"
     )
+
+
+def _check_count(
+    grid: dict[str, list[Any]], zipped: dict[str, list[Any]], n_seeds: int, where: str
+) -> None:
+    """Refuse more than :data:`MAX_TRIALS` trials, counted from the lists' lengths."""
+    sizes = {k: len(v) for k, v in grid.items()}
+    rows = len(next(iter(zipped.values()))) if zipped else 1
+    count = math.prod(sizes.values()) * rows * n_seeds
+    if count > MAX_TRIALS:
+        parts = [f"{k} ({n})" for k, n in sizes.items()]
+        parts += [f"zip {', '.join(zipped)} ({rows})"] if zipped else []
+        parts += [f"seeds ({n_seeds})"]
+        raise SweepError(
+            f"{where}: {count:,} trials, more than the {MAX_TRIALS:,} a sweep may hold: "
+            f"{' × '.join(parts)}"
+        )
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
@@ -203,10 +265,11 @@ def load_sweep(path: str | Path) -> SweepSpec:
         if key not in SWEEP_KEYS:
             import difflib
 
-            close = difflib.get_close_matches(str(key), list(SWEEP_KEYS), n=1)
+            close = difflib.get_close_matches(short_text(str(key)), list(SWEEP_KEYS), n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise SweepError(
-                f"{path}: {key}: unknown key{hint} (valid keys: {', '.join(SWEEP_KEYS)})"
+                f"{path}: {short_repr(key)}: unknown key{hint} (valid keys: "
+                f"{', '.join(SWEEP_KEYS)})"
             )
     grid = _values(data.get("grid"), f"{path}: grid")
     zipped = _values(data.get("zip"), f"{path}: zip")
@@ -219,42 +282,51 @@ def load_sweep(path: str | Path) -> SweepSpec:
     base = data.get("base")
     if "base" not in grid and "base" not in zipped:
         if not isinstance(base, str):
-            raise SweepError(f"{path}: base: expected the base config file, got {base!r}")
+            raise SweepError(f"{path}: base: expected the base config file, got {short_repr(base)}")
         if not (path.parent / base).is_file():
             raise SweepError(f"{path}: base: no such config file {path.parent / base}")
     for where, values in (("grid", grid), ("zip", zipped)):
         for b in values.get("base", []):
             if not isinstance(b, str) or not (path.parent / b).is_file():
-                raise SweepError(f"{path}: {where}.base: no such config file {b!r}")
+                raise SweepError(f"{path}: {where}.base: no such config file {short_repr(b)}")
     fixed = data.get("set", [])
     if not isinstance(fixed, list) or not all(isinstance(s, str) and "=" in s for s in fixed):
-        raise SweepError(f"{path}: set: expected a list of key=value overrides, got {fixed!r}")
+        raise SweepError(
+            f"{path}: set: expected a list of key=value overrides, got {short_repr(fixed)}"
+        )
     figure = data.get("figure") or {}
     if not isinstance(figure, dict):
-        raise SweepError(f"{path}: figure: expected a mapping, got {figure!r}")
+        raise SweepError(f"{path}: figure: expected a mapping, got {short_repr(figure)}")
     for key in figure:
         if key not in _FIGURE_KEYS:
             raise SweepError(
-                f"{path}: figure.{key}: unknown key (valid keys: {', '.join(_FIGURE_KEYS)})"
+                f"{path}: figure.{short_repr(key)}: unknown key (valid keys: "
+                f"{', '.join(_FIGURE_KEYS)})"
             )
     metric, x = figure.get("metric", "eval/evd"), figure.get("x")
     if not isinstance(metric, str):
-        raise SweepError(f"{path}: figure.metric: expected a metric name, got {metric!r}")
+        raise SweepError(f"{path}: figure.metric: expected a metric name, got {short_repr(metric)}")
     keys = [*grid, *zipped]
     if x is not None and x not in keys:
-        raise SweepError(f"{path}: figure.x: {x!r} is not a swept key ({', '.join(keys)})")
+        raise SweepError(
+            f"{path}: figure.x: {short_repr(x)} is not a swept key ({', '.join(keys)})"
+        )
     log_x = figure.get("log_x", False)
     if not isinstance(log_x, bool):
-        raise SweepError(f"{path}: figure.log_x: expected true or false, got {log_x!r}")
+        raise SweepError(f"{path}: figure.log_x: expected true or false, got {short_repr(log_x)}")
     name = data.get("name", path.stem)
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9._-]+", name):
-        raise SweepError(f"{path}: name: a plain name ([A-Za-z0-9._-]), got {name!r}")
+    if not (is_plain_name(name) and re.fullmatch(r"[A-Za-z0-9._-]+", name)):
+        raise SweepError(
+            f"{path}: name: a plain name ([A-Za-z0-9._-], not '.' or '..'), got {short_repr(name)}"
+        )
+    seeds = _seeds(data.get("seeds", 1), f"{path}: seeds")
+    _check_count(grid, zipped, len(seeds), str(path))
     return SweepSpec(
         name=name,
         base=str(path.parent / base) if isinstance(base, str) else "",
         grid=grid,
         zipped=zipped,
-        seeds=_seeds(data.get("seeds", 1), f"{path}: seeds"),
+        seeds=seeds,
         fixed=tuple(fixed),
         figure=FigureSpec(
             metric=metric, x=x if x is not None else (keys[0] if keys else None), log_x=log_x

@@ -12,14 +12,15 @@ import csv
 import io
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from torch_irl.fieldtypes import short_text
 from torch_irl.files import atomic_write_text
-from torch_irl.sweep.spec import SweepSpec, Trial
+from torch_irl.sweep.spec import SweepError, SweepSpec, Trial
 
 __all__ = ["summarise", "trial_rows", "write_outputs"]
 
@@ -34,13 +35,27 @@ def _status(run_dir: Path, errors: Mapping[str, str], name: str) -> str:
     return "pending"
 
 
+def _read_metrics(path: Path) -> dict[str, Any]:
+    try:
+        metrics = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:  # truncated, not UTF-8, unreadable
+        raise SweepError(f"{path}: not a readable metrics file ({short_text(str(err))})") from None
+    if not isinstance(metrics, dict):
+        raise SweepError(f"{path}: not a metrics file (expected a JSON object)")
+    return metrics
+
+
 def trial_rows(
     sweep_dir: Path,
     trials: Sequence[Trial],
     errors: Mapping[str, str],
     seconds: Mapping[str, float],
 ) -> list[dict[str, Any]]:
-    """One row per trial, read from its run directory's ``metrics.json``."""
+    """One row per trial, read from its run directory's ``metrics.json``.
+
+    Raises:
+        SweepError: a ``metrics.json`` that is not a readable JSON object (named).
+    """
     rows = []
     for t in trials:
         run_dir = sweep_dir / t.name
@@ -48,7 +63,7 @@ def trial_rows(
         row["status"] = _status(run_dir, errors, t.name)
         row["seconds"] = seconds.get(t.name)
         if row["status"] == "done":
-            metrics = json.loads((run_dir / "metrics.json").read_text())
+            metrics = _read_metrics(run_dir / "metrics.json")
             for key, value in sorted(metrics.items()):
                 if isinstance(value, int | float) and not isinstance(value, bool):
                     row[key] = float(value)
@@ -102,12 +117,12 @@ def _csv(rows: list[dict[str, Any]]) -> str:
     return buffer.getvalue()
 
 
-def _flat_summary(summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def _flat_summary(summary: list[dict[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
     flat = []
     for entry in summary:
         row: dict[str, Any] = {}
         for k, v in entry.items():
-            if isinstance(v, dict):
+            if isinstance(v, dict) and k not in keys:  # a metric's statistics
                 row[f"{k} mean"], row[f"{k} se"] = v["mean"], v["se"]
                 low, high = v["ci95"] if v["ci95"] is not None else (None, None)
                 row[f"{k} ci95 low"], row[f"{k} ci95 high"] = low, high
@@ -117,13 +132,20 @@ def _flat_summary(summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return flat
 
 
-def _figure(spec: SweepSpec, summary: list[dict[str, Any]], out: Path) -> bool:
+def _metrics(summary: list[dict[str, Any]], keys: Sequence[str]) -> list[str]:
+    """The metrics the summary has statistics of."""
+    found = {k for e in summary for k, v in e.items() if isinstance(v, dict) and k not in keys}
+    return sorted(found)
+
+
+def _figure(spec: SweepSpec, summary: list[dict[str, Any]], out: Path) -> str | None:
+    """Draw ``sweep.png``; return why it is not drawn when a metric is missing (else None)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     x_key, metric = spec.figure.x, spec.figure.metric
     if x_key is None:
-        return False
+        return None
     # The other swept keys name the lines; zipped keys vary together, so the first names them.
     zipped = [k for k in spec.zipped if k != x_key][:1]
     others = [k for k in spec.grid if k != x_key] + zipped
@@ -133,7 +155,13 @@ def _figure(spec: SweepSpec, summary: list[dict[str, Any]], out: Path) -> bool:
             label = ", ".join(f"{k}={entry[k]}" for k in others) or metric
             lines.setdefault(label, []).append((entry[x_key], entry[metric]))
     if not lines:
-        return False
+        known = _metrics(summary, spec.keys)
+        if not known:  # no trial has finished: nothing to draw yet
+            return None
+        return (
+            f"{spec.source}: figure.metric: no finished trial has the metric {metric!r}, so "
+            f"sweep.png is not drawn; the metrics are {', '.join(known)}"
+        )
     fig = Figure(figsize=(6.4, 4.0), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
@@ -157,7 +185,7 @@ def _figure(spec: SweepSpec, summary: list[dict[str, Any]], out: Path) -> bool:
     from torch_irl.files import atomic_write
 
     atomic_write(out, lambda f: fig.savefig(f, format="png"))
-    return True
+    return None
 
 
 def write_outputs(
@@ -168,24 +196,36 @@ def write_outputs(
     seconds: Mapping[str, float],
     *,
     figure: bool = True,
+    announce: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Write ``sweep.json``, ``sweep.csv``, ``summary.csv`` and (with ``figure``)
-    ``sweep.png``; return the JSON's content."""
+    ``sweep.png``; return the JSON's content. ``announce`` is told when the figure's metric
+    is in no finished trial (listing those that are)."""
     rows = trial_rows(sweep_dir, trials, errors, seconds)
     summary = _summary(rows, spec.keys)
     table = {"sweep": spec.name, "source": spec.source, "trials": rows, "summary": summary}
     atomic_write_text(sweep_dir / "sweep.json", json.dumps(table, indent=1) + "\n")
     atomic_write_text(sweep_dir / "sweep.csv", _csv(rows))
-    atomic_write_text(sweep_dir / "summary.csv", _csv(_flat_summary(summary)))
+    atomic_write_text(sweep_dir / "summary.csv", _csv(_flat_summary(summary, spec.keys)))
     if figure:
-        _figure(spec, summary, sweep_dir / "sweep.png")
+        problem = _figure(spec, summary, sweep_dir / "sweep.png")
+        if problem is not None and announce is not None:
+            announce(f"warning: {problem}")
     return table
 
 
-def summarise(sweep_dir: Path) -> dict[str, Any]:
+def summarise(sweep_dir: Path, *, announce: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Rebuild a sweep's table and figure from its run directories (``torch-irl sweep
-    --summarise DIR``)."""
+    --summarise DIR``).
+
+    Raises:
+        SweepError: not a sweep directory, an unreadable ``state.json`` or ``metrics.json``,
+            or a sweep file whose trials changed since the sweep ran (see
+            :func:`torch_irl.sweep.execute.load_state`).
+    """
     from torch_irl.sweep.execute import load_state
 
-    spec, errors, seconds = load_state(sweep_dir)
-    return write_outputs(spec, sweep_dir, spec.trials(), errors, seconds)
+    state = load_state(sweep_dir)
+    return write_outputs(
+        state.spec, sweep_dir, state.trials, state.errors, state.seconds, announce=announce
+    )
