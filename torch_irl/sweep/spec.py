@@ -253,8 +253,10 @@ def load_sweep(path: str | Path) -> SweepSpec:
 
     Raises:
         SweepError: a missing file, an unknown key, a list where a scalar is needed (or the
-            reverse), an empty list of values, zipped lists of different lengths, a key both
-            in the grid and zipped, a missing base.
+            reverse), an empty list of values, a mapping among a key's values (a section),
+            zipped lists of different lengths, a key both in the grid and zipped, a missing
+            base, a name that is not a plain name, more than :data:`MAX_TRIALS` trials, a file
+            too large or too deep for the YAML reader.
     """
     path = Path(path)
     try:
@@ -268,7 +270,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
             close = difflib.get_close_matches(short_text(str(key)), list(SWEEP_KEYS), n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise SweepError(
-                f"{path}: {short_repr(key)}: unknown key{hint} (valid keys: "
+                f"{path}: {short_text(str(key))}: unknown key{hint} (valid keys: "
                 f"{', '.join(SWEEP_KEYS)})"
             )
     grid = _values(data.get("grid"), f"{path}: grid")
@@ -300,7 +302,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     for key in figure:
         if key not in _FIGURE_KEYS:
             raise SweepError(
-                f"{path}: figure.{short_repr(key)}: unknown key (valid keys: "
+                f"{path}: figure.{short_text(str(key))}: unknown key (valid keys: "
                 f"{', '.join(_FIGURE_KEYS)})"
             )
     metric, x = figure.get("metric", "eval/evd"), figure.get("x")
