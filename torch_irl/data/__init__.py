@@ -1,8 +1,9 @@
-"""Demonstrations, rollouts and panel data."""
+"""Demonstrations, rollouts, panel data and transition estimates."""
 
 from torch_irl.data.demonstrations import FORMAT_VERSION, Demonstrations
 from torch_irl.data.panel import PARQUET_MISSING, Panel, PanelTransitions, read_panel
 from torch_irl.data.rollout import rollout
+from torch_irl.data.transitions import TransitionEstimate, estimate_transitions
 
 __all__ = [
     "FORMAT_VERSION",
@@ -10,6 +11,8 @@ __all__ = [
     "Demonstrations",
     "Panel",
     "PanelTransitions",
+    "TransitionEstimate",
+    "estimate_transitions",
     "read_panel",
     "rollout",
 ]
