@@ -10,7 +10,7 @@ from collections import Counter
 import pytest
 import torch
 
-from torch_irl.data import Panel, TransitionEstimate, estimate_transitions, rollout
+from torch_irl.data import Panel, TransitionEstimate, estimate_transitions, read_panel, rollout
 from torch_irl.envs import random_mdp
 
 
@@ -180,8 +180,6 @@ def test_stay_keeps_the_table_sparse():
 def test_observed_transitions_must_fit_the_declared_model(tmp_path):
     path = tmp_path / "p.csv"
     path.write_text("u,t,s,a\nx,0,0,0\nx,1,1,1\nx,2,2,0\nx,3,0,0\n", encoding="utf-8")
-    from torch_irl.data import read_panel
-
     panel = read_panel(path, unit="u", time="t", state="s", action="a", n_states=3, n_actions=2)
     allowed = torch.ones(3, 2, dtype=torch.bool)
     allowed[1, 1] = False

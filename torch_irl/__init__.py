@@ -1,7 +1,14 @@
 """torch_irl: differentiable inverse reinforcement learning on discrete MDPs."""
 
 from torch_irl import metrics
-from torch_irl.data import Demonstrations, rollout
+from torch_irl.data import (
+    Demonstrations,
+    Panel,
+    TransitionEstimate,
+    estimate_transitions,
+    read_panel,
+    rollout,
+)
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import (
     PlanningResult,
@@ -54,6 +61,7 @@ __all__ = [
     "MaxEntConfig",
     "MaxEntIRL",
     "MaxEntResult",
+    "Panel",
     "PlanningResult",
     "QLearning",
     "RBFLogisticApprenticeship",
@@ -61,12 +69,15 @@ __all__ = [
     "TDConfig",
     "TDResult",
     "TabularMDP",
+    "TransitionEstimate",
     "__version__",
+    "estimate_transitions",
     "metrics",
     "path_maxent",
     "policy_evaluation",
     "policy_iteration",
     "proper_policy",
+    "read_panel",
     "rollout",
     "soft_value_iteration",
     "state_visitation",
