@@ -109,6 +109,26 @@ def test_ng_russell_gridworld(lam):
         assert np.abs(reward).sum() < 0.5 * float(plain.abs().sum())
 
 
+@pytest.mark.parametrize("r_max", [1e-12, 1e-9, 1e20, 1e100])
+def test_any_reward_bound_gives_the_scaled_optimum(r_max):
+    """The program is homogeneous in R_max: its optimum for R_max is R_max times the one for
+    1 (the dense oracle's). HiGHS's absolute tolerances had made 1e-9 five times off, and its
+    1e20 infinity made 1e20 an "unbounded" program."""
+    world = ng_russell_world()
+    mdp = world.mdp
+    actions = value_iteration(mdp, world.true_reward).policy.argmax(-1)
+    oracle = lp_irl_dense(_dense(mdp), actions.numpy(), 1.0, 1.05)
+    solution = lp_irl(mdp, actions, r_max=r_max, l1=1.05)
+    assert solution.objective == pytest.approx(r_max * oracle, rel=1e-7)
+    reward = solution.reward.numpy() / r_max
+    _check_optimality(mdp, actions.numpy(), reward, 1.0)
+    assert reward[4] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match=r"r_max must be positive and at most 1e\+100"):
+        LPIRLConfig(r_max=1e101)  # what a run's metrics can square
+    with pytest.raises(ValueError, match=r"r_max = 1e\+308 is too large"):
+        lp_irl(mdp, actions, r_max=1e308)
+
+
 def test_terminal_states_keep_zero_reward():
     world = gridworld(layout=["...", ".#.", "..G"], slip=0.1, stay=False, discount=0.9)
     mdp = world.mdp

@@ -12,6 +12,12 @@ The peers write (I − γP_π)⁻¹ out, a dense S × S matrix that makes every 
 sparse equalities V − γP_πV − R = 0, so that each constraint row holds the 2K successors of
 two actions and the whole program has O(S·A·K) entries; the optimum is the same. SciPy's
 HiGHS solves it.
+
+The program is homogeneous in R_max (every constraint is linear with a zero right-hand side,
+the bounds are ±R_max, the objective is linear), so its solution for R_max is R_max times
+its solution for 1. It is solved for 1 and scaled: HiGHS's tolerances are absolute (10⁻⁷)
+and it takes bounds of 10²⁰ for infinite, so solving at R_max = 10⁻⁹ gave a reward five
+times off its optimum silently, and at 10²⁰ an "unbounded" program.
 """
 
 from __future__ import annotations
@@ -44,6 +50,10 @@ __all__ = [
 #: The default limit on S: HiGHS's time grows like S^2.3 on grid worlds (24-32 s at 4,096
 #: states, 275-311 s at 10,000 on a 2-core machine; docs/algorithms/lp_irl.md#scale).
 LP_MAX_STATES = 5_000
+
+#: The largest R_max of a config: a run squares rewards (their correlation with the true
+#: reward, TensorBoard's histograms), which overflows float64 past about 1e154.
+_R_MAX_LIMIT = 1e100
 
 #: How far from one-hot a row of a "deterministic" policy may be.
 _ONE_HOT_ATOL = 1e-9
@@ -134,6 +144,17 @@ def policy_from_demonstrations(mdp: TabularMDP, demos: Demonstrations) -> torch.
     return counts.argmax(-1)
 
 
+def _check_r_max(r_max: float, discount: float) -> None:
+    """R_max must be positive, and the values it allows, up to R_max/(1 − γ), finite."""
+    if not (np.isfinite(r_max) and r_max > 0):
+        raise ValueError(f"r_max must be positive, got {r_max}")
+    if not np.isfinite(r_max / (1.0 - discount)):
+        raise ValueError(
+            f"r_max = {r_max:g} is too large: the values reach r_max/(1 − γ) = "
+            f"{r_max:g}/{1.0 - discount:g}, beyond float64"
+        )
+
+
 def _check_mdp(mdp: TabularMDP, max_states: int) -> None:
     mdp.check_discounted("LP IRL (Ng & Russell's finite form)")
     if mdp.n_states > max_states:
@@ -166,17 +187,17 @@ def lp_irl(
 
     Raises:
         ValueError: an MDP with a horizon, γ = 1 or more than ``max_states`` states, a policy
-            that is not deterministic, R_max ≤ 0 or λ < 0.
+            that is not deterministic, R_max ≤ 0 or so large that the values overflow, or
+            λ < 0.
         RuntimeError: HiGHS did not find the optimum (its message is included).
     """
     from scipy.optimize import linprog
     from scipy.sparse import coo_array
 
-    if not (np.isfinite(r_max) and r_max > 0):
-        raise ValueError(f"r_max must be positive, got {r_max}")
     if not (np.isfinite(l1) and l1 >= 0):
         raise ValueError(f"l1 (λ) must be >= 0, got {l1}")
     _check_mdp(mdp, max_states)
+    _check_r_max(r_max, mdp.discount)
     actions = deterministic_actions(mdp, policy).numpy()
     n, n_act = mdp.n_states, mdp.n_actions
     nxt = mdp.next_state.cpu().numpy()
@@ -225,7 +246,7 @@ def lp_irl(
     cost = np.zeros(n_var)
     cost[T : T + m] = -1.0
     cost[U:] = l1
-    bound = np.where(terminal, 0.0, r_max)
+    bound = np.where(terminal, 0.0, 1.0)  # R_max = 1, scaled below
     lower = np.concatenate([-bound, np.where(terminal, 0.0, -np.inf), np.zeros(m), np.zeros(n)])
     upper = np.concatenate([bound, np.where(terminal, 0.0, np.inf), np.full(m, np.inf), bound])
     start = time.perf_counter()
@@ -241,12 +262,12 @@ def lp_irl(
     seconds = time.perf_counter() - start
     if res.status != 0:
         raise RuntimeError(f"HiGHS did not solve the LP IRL program: {res.message}")
-    x = res.x
+    x = res.x * r_max
     reward = torch.as_tensor(x[R : R + n], dtype=mdp.dtype)
     return LPSolution(
         reward=torch.where(mdp.terminal.cpu(), torch.zeros_like(reward), reward).to(mdp.device),
         values=torch.as_tensor(x[V : V + n], dtype=mdp.dtype, device=mdp.device),
-        objective=float(-res.fun),
+        objective=float(-res.fun) * r_max,
         margin=float(x[T : T + m].sum()),
         n_variables=n_var,
         n_constraints=n + a_ub.shape[0],
@@ -260,7 +281,8 @@ class LPIRLConfig:
     docs/algorithms/lp_irl.md).
 
     Attributes:
-        r_max: the reward bound |R_s| ≤ R_max.
+        r_max: the reward bound |R_s| ≤ R_max, in (0, 1e100]; the solution scales
+            with it exactly.
         l1: λ, the weight of the ‖R‖₁ penalty (Ng & Russell's Figure 1 uses 0 and 1.05).
         policy: read the expert's policy from the ``"expert"`` itself (the paper's setting:
             the policy is known) or estimate it from the ``"demonstrations"`` (the most
@@ -275,8 +297,11 @@ class LPIRLConfig:
 
     def __post_init__(self) -> None:
         check_field_types(self)
-        if not (np.isfinite(self.r_max) and self.r_max > 0):
-            raise ValueError(f"r_max must be positive, got {self.r_max}")
+        if not (np.isfinite(self.r_max) and 0 < self.r_max <= _R_MAX_LIMIT):
+            raise ValueError(
+                f"r_max must be positive and at most {_R_MAX_LIMIT:g} (a run squares rewards, "
+                f"which overflows float64 past about 1e154), got {self.r_max}"
+            )
         if not (np.isfinite(self.l1) and self.l1 >= 0):
             raise ValueError(f"l1 must be >= 0, got {self.l1}")
         if self.policy not in ("expert", "demonstrations"):
@@ -317,6 +342,7 @@ class LinearProgrammingIRL:
     ) -> None:
         self.config = config if config is not None else LPIRLConfig()
         _check_mdp(mdp, self.config.max_states)
+        _check_r_max(self.config.r_max, mdp.discount)
         if isinstance(expert, Demonstrations):
             expert = policy_from_demonstrations(mdp, expert)
         self.actions = deterministic_actions(mdp, expert)
