@@ -167,8 +167,7 @@ def test_a_step_0_checkpoint_is_written_before_training(tmp_path, monkeypatch):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(Trainer, "fit", crash)
-    with pytest.raises(KeyboardInterrupt):
-        train_main(_args(GRID, tmp_path / "run"))
+    assert train_main(_args(GRID, tmp_path / "run")) == 130  # Ctrl-C: one line, status 130
     state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
     assert state["trainer"]["step"] == 0
 

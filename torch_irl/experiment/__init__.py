@@ -13,11 +13,12 @@ CONFIG`` and ``torch-irl train CONFIG``).
 from torch_irl.experiment.build import Setup, build
 from torch_irl.experiment.cli import main, train_main
 from torch_irl.experiment.evaluate import Evaluation, evaluate
-from torch_irl.experiment.loop import CHECKPOINT_VERSION, default_run_dir, run
+from torch_irl.experiment.loop import CHECKPOINT_VERSION, RunInterrupted, default_run_dir, run
 
 __all__ = [
     "CHECKPOINT_VERSION",
     "Evaluation",
+    "RunInterrupted",
     "Setup",
     "build",
     "default_run_dir",

@@ -8,7 +8,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from torch_irl.config import ConfigError, load_config, parse_config, read_yaml
-from torch_irl.experiment.loop import run
+from torch_irl.experiment.loop import RunInterrupted, run
+from torch_irl.experiment.rundir import RunDirectoryError, refuse_links
 from torch_irl.trainers import TrainingDiverged
 
 __all__ = ["main", "parser", "sweep_main", "sweep_parser", "train_main"]
@@ -39,8 +40,50 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def train_main(argv: Sequence[str] | None = None) -> int:
-    """``train.py`` / ``torch-irl train``: returns the exit status (2 for a config error)."""
+def _resumable(run_dir: Path, command: str) -> Path:
+    """``run_dir/config.yaml``, checked before it is read.
+
+    Raises:
+        RunDirectoryError: ``run_dir`` is not a directory, holds links where a run writes,
+            or has no ``config.yaml`` (the run stopped before writing it: start it again).
+    """
+    if not run_dir.is_dir():
+        raise RunDirectoryError(f"cannot resume {run_dir}: no such run directory")
+    refuse_links(run_dir)
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        raise RunDirectoryError(
+            f"cannot resume {run_dir}: no such config file {path} (the run stopped before "
+            f"writing it, or this is not a run directory); start the run again with: "
+            f"{command} CONFIG --run-dir {run_dir}"
+        )
+    return path
+
+
+def _interrupted(err: RunInterrupted, command: str) -> str:
+    """The one line for Ctrl-C: where the run stopped and how to continue it."""
+    if not err.started:
+        return (
+            f"interrupted before {err.run_dir / 'config.yaml'} was written; start the run "
+            f"again with: {command} CONFIG --run-dir {err.run_dir}"
+        )
+    at = "" if err.step is None else f" at step {err.step}"
+    since = (
+        f" (it continues from the checkpoint of step {err.checkpoint_step})"
+        if err.checkpoint_step is not None and err.checkpoint_step != err.step
+        else ""
+    )
+    return f"interrupted{at}; resume with: {command} --resume {err.run_dir}{since}"
+
+
+def train_main(argv: Sequence[str] | None = None, *, command: str = "python train.py") -> int:
+    """``train.py`` / ``torch-irl train``: returns the exit status (2 for a config error, 1
+    for a failed run, 130 for Ctrl-C).
+
+    Args:
+        argv: the arguments (default ``sys.argv[1:]``).
+        command: how the user runs this, for the messages that say what to type next.
+    """
     args = parser().parse_args(argv)
     try:
         if args.resume is not None:
@@ -49,7 +92,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                     "--resume DIR takes its config from DIR/config.yaml; give no "
                     "config, --set or --run-dir with it"
                 )
-            path = args.resume / "config.yaml"
+            path = _resumable(args.resume, command)
             config = parse_config(read_yaml(path), source=str(path))
             run_dir = args.resume
         else:
@@ -68,6 +111,12 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         where = f"{err.filename}: " if err.filename else ""
         print(f"error: {where}{err.strerror or err}", file=sys.stderr)
         return 1
+    except RunInterrupted as err:  # Ctrl-C: the last checkpoint is intact
+        print(_interrupted(err, command), file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:  # before the run directory was locked (it is empty, if made)
+        print("interrupted", file=sys.stderr)
+        return 130
     for key in sorted(k for k in summary if k.startswith("eval/")):
         print(f"  {key:32s} {summary[key]:.6g}")
     for key, why in summary["skipped"].items():
@@ -132,9 +181,13 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
     return 1 if failed or statuses.count("done") < len(statuses) else 0
 
 
+def _train_command(argv: Sequence[str]) -> int:
+    return train_main(argv, command="torch-irl train")
+
+
 #: The console script's subcommands: name → (one-line summary, entry point).
 COMMANDS = {
-    "train": ("train from a YAML config and write a run directory", train_main),
+    "train": ("train from a YAML config and write a run directory", _train_command),
     "sweep": ("run a sweep over seeds and hyper-parameters on Ray", sweep_main),
 }
 

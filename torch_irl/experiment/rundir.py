@@ -6,36 +6,69 @@
   holds the owner's PID) for its lifetime; a second run into a locked directory is refused,
   naming that PID. The operating system releases the lock when its process dies, so a killed
   run leaves no stale lock.
+- **Inside the directory**: the lock file is opened without following a link, and a
+  directory whose files a run writes (``WRITTEN``) are symbolic links is refused, so a run
+  never writes (or reads its inputs) outside its directory.
 - **Read back safely**: ``checkpoint.pt`` is loaded with ``torch.load(weights_only=True)``
   (tensors and plain data only, never code), and its config must equal ``config.yaml``.
+- **Inputs checked**: a checkpoint records digests of the run's inputs (its demonstrations
+  and world); :func:`check_demos` compares the saved demonstration files with them.
 """
 
 from __future__ import annotations
 
+import errno
 import fcntl
+import fnmatch
+import hashlib
 import itertools
 import os
+import stat
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import Any
 
+import numpy as np
 import torch
 
 from torch_irl.config import ConfigError
+from torch_irl.data import Demonstrations
+from torch_irl.files import is_temporary
 
 __all__ = [
+    "DEMO_FILES",
     "LOCK_NAME",
+    "WRITTEN",
     "RunDirectoryError",
     "RunLock",
+    "check_demos",
     "config_differences",
     "create_unique",
+    "demos_digest",
+    "digest",
     "is_empty",
     "load_checkpoint",
+    "refuse_links",
 ]
 
 #: The lock file inside a run directory.
 LOCK_NAME = ".lock"
+
+#: The files (patterns) a run writes into its directory; none may be a symbolic link.
+WRITTEN = (
+    LOCK_NAME,
+    "config.yaml",
+    "checkpoint.pt",
+    "metrics.json",
+    "demos_*.npz",
+    "tensorboard",
+    "*.pt",
+    "*.png",
+)
+
+#: A run's saved demonstrations: (training, validation).
+DEMO_FILES = ("demos_train.npz", "demos_validation.npz")
 
 
 class RunDirectoryError(ConfigError):
@@ -63,8 +96,36 @@ def create_unique(base: Path) -> Path:
 
 
 def is_empty(run_dir: Path) -> bool:
-    """Whether ``run_dir`` holds nothing but (at most) its lock file."""
-    return all(p.name == LOCK_NAME for p in run_dir.iterdir())
+    """Whether ``run_dir`` holds nothing but (at most) its lock file and temporary files of
+    killed atomic writes (what a run killed before writing ``config.yaml`` leaves)."""
+    return all(p.name == LOCK_NAME or is_temporary(p.name) for p in run_dir.iterdir())
+
+
+def _target(link: Path) -> str:
+    try:
+        return os.readlink(link)
+    except OSError:  # removed meanwhile, or not a link after all
+        return "?"
+
+
+def refuse_links(run_dir: Path) -> None:
+    """Refuse a run directory where a file a run writes (:data:`WRITTEN`, and the event files
+    in ``tensorboard/``) is a symbolic link: writing or reading it would reach outside.
+
+    Raises:
+        RunDirectoryError: naming the link and where it points.
+    """
+    entries = list(run_dir.iterdir())
+    board = run_dir / "tensorboard"
+    if board.is_dir() and not board.is_symlink():
+        entries += board.iterdir()
+    for path in entries:
+        written = path.parent == board or any(fnmatch.fnmatch(path.name, p) for p in WRITTEN)
+        if written and path.is_symlink():
+            raise RunDirectoryError(
+                f"{path} is a symbolic link (to {_target(path)}); a run writes its files "
+                "inside its directory only: replace it with the file itself, or start a new run"
+            )
 
 
 class RunLock:
@@ -77,31 +138,38 @@ class RunLock:
 
     def __init__(self, run_dir: Path) -> None:
         self.run_dir = run_dir
-        self._file: IO[str] | None = None
+        self._fd: int | None = None
 
     def __enter__(self) -> RunLock:
         path = self.run_dir / LOCK_NAME
         if not self.run_dir.is_dir():
             raise RunDirectoryError(f"run directory {self.run_dir} is not a directory")
+        # O_NOFOLLOW: a lock file that is a link is refused, never opened (the PID written
+        # below would land in whatever it points to). O_NONBLOCK: a FIFO cannot hang us.
+        flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
         try:
-            f = open(path, "a+", encoding="utf-8")
+            fd = os.open(path, flags, 0o666)
         except OSError as err:
+            if err.errno in (errno.ELOOP, errno.EMLINK):  # (EMLINK: FreeBSD)
+                raise RunDirectoryError(
+                    f"{path} is a symbolic link (to {_target(path)}); remove it"
+                ) from None
             raise RunDirectoryError(f"cannot lock {self.run_dir}: {err}") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise RunDirectoryError(f"{path} is not a regular file; remove it")
         try:
-            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            f.seek(0)
-            holder = f.read().strip() or "unknown"
-            f.close()
+            holder = os.pread(fd, 64, 0).decode("utf-8", "replace").strip() or "unknown"
+            os.close(fd)
             raise RunDirectoryError(
                 f"run directory {self.run_dir} is in use by process {holder}; wait for it to "
                 "finish or choose another --run-dir"
             ) from None
-        f.seek(0)
-        f.truncate()
-        f.write(f"{os.getpid()}\n")
-        f.flush()
-        self._file = f
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
         return self
 
     def __exit__(
@@ -111,14 +179,19 @@ class RunLock:
         trace: TracebackType | None,
     ) -> None:
         # The file stays: unlinking it could let two later runs lock two different files.
-        if self._file is not None:
-            fcntl.flock(self._file.fileno(), fcntl.LOCK_UN)
-            self._file.close()
-            self._file = None
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
 
 
-def load_checkpoint(path: Path, *, version: int) -> dict[str, Any]:
+def load_checkpoint(path: Path, *, version: int, upgrade: str = "") -> dict[str, Any]:
     """Read ``checkpoint.pt`` safely: tensors and plain data only.
+
+    Args:
+        path: the checkpoint.
+        version: the version this torch_irl writes and reads.
+        upgrade: what a checkpoint of an older version lacks and needs (for the error).
 
     Raises:
         RunDirectoryError: the file is truncated, empty, not a checkpoint, from another
@@ -132,10 +205,80 @@ def load_checkpoint(path: Path, *, version: int) -> dict[str, Any]:
     if not isinstance(state, dict) or not {"version", "config", "trainer"} <= state.keys():
         raise RunDirectoryError(f"{path}: not a torch_irl checkpoint")
     if state["version"] != version:
+        older = isinstance(state["version"], int) and state["version"] < version
         raise RunDirectoryError(
             f"{path}: checkpoint version {state['version']!r}, this torch_irl reads {version}"
+            + (f" ({upgrade})" if older and upgrade else "")
         )
     return state
+
+
+def digest(*tensors: torch.Tensor) -> str:
+    """A SHA-256 of tensors' dtypes, shapes and values (a run's inputs, for the checkpoint)."""
+    h = hashlib.sha256()
+    for t in tensors:
+        array = np.ascontiguousarray(t.detach().cpu().numpy())
+        h.update(f"{array.dtype.str}{array.shape};".encode())
+        h.update(array.tobytes())
+    return h.hexdigest()
+
+
+def demos_digest(demos: Demonstrations) -> str:
+    """The :func:`digest` of demonstrations' trajectories (not of a file's bytes, which hold
+    a time stamp)."""
+    return digest(demos.states, demos.actions, demos.lengths)
+
+
+def check_demos(
+    run_dir: Path,
+    expected: Mapping[str, str | None],
+    *,
+    source: str,
+    required: bool,
+) -> dict[str, Demonstrations]:
+    """Read a run's saved demonstration files and check each against what it should hold.
+
+    Args:
+        run_dir: the run directory.
+        expected: for each of :data:`DEMO_FILES`, the :func:`demos_digest` of what it must
+            hold, or None where the run has no such file.
+        source: what ``expected`` comes from, for the messages ("the checkpoint",
+            "config.yaml").
+        required: a file that ``expected`` names must exist (else: it may be missing).
+
+    Returns:
+        The files that exist, read, by name.
+
+    Raises:
+        RunDirectoryError: a required file is missing, a file differs from what it should
+            hold or should not exist, or is unreadable; one line naming the file.
+    """
+    found = {}
+    for name in DEMO_FILES:
+        path, want = run_dir / name, expected.get(name)
+        if not path.is_file():
+            if want is not None and required:
+                raise RunDirectoryError(
+                    f"{path} is missing, and {source} has it as an input of the run: "
+                    "restore it, or start a new run"
+                )
+            continue
+        if want is None:
+            raise RunDirectoryError(
+                f"{path} is not an input of the run ({source} has no such file): remove it, "
+                "or start a new run"
+            )
+        try:
+            demos = Demonstrations.load(path)
+        except (FileNotFoundError, ValueError) as err:
+            raise RunDirectoryError(f"cannot resume from {run_dir}: {err}") from None
+        if demos_digest(demos) != want:
+            raise RunDirectoryError(
+                f"{path} differs from the demonstrations {source} has for it (it changed "
+                "since the run started): restore it, or start a new run"
+            )
+        found[name] = demos
+    return found
 
 
 def _flat(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
