@@ -9,15 +9,17 @@ import pytest
 import torch
 from scipy.optimize import minimize
 
-from torch_irl import Demonstrations, rollout
+from torch_irl import Demonstrations, rollout, value_iteration
 from torch_irl.envs import gridworld
 from torch_irl.features import grid_waypoints, successor_kernel_features
 from torch_irl.trainers import ApprenticeshipConfig, RBFLogisticApprenticeship
 from torch_irl.trainers.apprenticeship import (
     SampleCounts,
     boltzmann_policy,
+    logistic_duality_gap,
     logistic_loss,
     logistic_loss_hessian,
+    next_regularizer,
 )
 
 
@@ -307,3 +309,157 @@ def test_bad_inputs_are_named():
     ):
         with pytest.raises(ValueError, match=match):
             ApprenticeshipConfig(**kwargs)
+
+
+# ------------------------------------------------------- certificates and the path's ends
+def _loop_dual_gap(phi, allowed, data, theta, *, bound=None, lam=None):
+    """P(θ) − D(u) by Fenchel duality, one sample at a time (numpy): the dual point is the
+    per-sample gradient s·(μ − e_a), scaled for the penalty to ‖∇‖∞ ≤ λ; D(u) = −(1/n) Σ_i
+    Σ_b q_b log q_b − g*(−∇), q = s·μ + (1 − s)·e_a."""
+    phi, allowed, theta = phi.numpy(), allowed.numpy(), theta.numpy()
+    samples = [
+        (int(x), a)
+        for m, x in enumerate(data.states.tolist())
+        for a in range(data.counts.shape[1])
+        for _ in range(int(data.counts[m, a]))
+    ]
+    value, grad, mus = 0.0, np.zeros_like(theta), []
+    for x, a in samples:
+        z = np.where(allowed[x], phi[x] @ theta, -np.inf)
+        mu = np.exp(z - z.max())
+        mu /= mu.sum()
+        mus.append(mu)
+        value -= np.log(mu[a]) / len(samples)
+        grad += (mu @ phi[x] - phi[x, a]) / len(samples)
+    if bound is not None:
+        scale, primal, conj = 1.0, value, bound * np.abs(grad).max()
+    else:
+        scale = min(1.0, lam / np.abs(grad).max())
+        primal, conj = value + lam * np.abs(theta).sum(), 0.0
+    negentropy = 0.0
+    for (_, a), mu in zip(samples, mus, strict=True):
+        q = scale * mu + (1 - scale) * np.eye(len(mu))[a]
+        negentropy += np.sum(np.where(q > 0, q * np.log(np.where(q > 0, q, 1)), 0))
+    dual = -negentropy / len(samples) - conj
+    return primal - dual
+
+
+def test_the_duality_gap_against_a_per_sample_dual_and_the_scipy_optimum():
+    world, phi = _world()
+    demos = _expert_demos(world, phi, _theta_star(phi.shape[-1]), 30, 7)
+    trainer = RBFLogisticApprenticeship(world.mdp, phi, demos)
+    data, allowed = trainer.train, world.mdp.allowed
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(3):
+        theta = torch.randn(phi.shape[-1], generator=gen, dtype=torch.float64)
+        for kwargs, theta_kw in (({"bound": 20.0}, {"bound": 20.0}), ({"lam": 0.01}, {})):
+            if "lam" in kwargs:
+                got = logistic_duality_gap(theta, data, penalty=0.01)
+                objective = logistic_loss(theta, data)[0] + 0.01 * float(theta.abs().sum())
+                reference = _scipy_objective(phi, allowed, data, lam=0.01)
+            else:
+                got = logistic_duality_gap(theta, data, bound=20.0)
+                objective = logistic_loss(theta, data)[0]
+                reference = _scipy_objective(phi, allowed, data, bound=20.0)
+            expect = _loop_dual_gap(phi, allowed, data, theta, **kwargs)
+            assert got == pytest.approx(expect, rel=1e-9, abs=1e-12)
+            assert got >= objective - reference - 1e-9  # a bound on the suboptimality
+            del theta_kw
+    # At the solution the gap closes: both forms, solved by the trainer.
+    for config, kw in (
+        (ApprenticeshipConfig(bounds=(2.0,), validation_fraction=0.3), {"bound": 2.0}),
+        (
+            ApprenticeshipConfig(regularizer="penalty", lambdas=(0.01,)),
+            {"penalty": 0.01},
+        ),
+    ):
+        solved = RBFLogisticApprenticeship(world.mdp, phi, demos, config=config)
+        result = solved.fit()
+        assert result.converged
+        gap = logistic_duality_gap(solved.thetas[0], solved.train, **kw)
+        assert gap <= 1e-8 * result.path[0]["path/objective"]
+
+
+def _separable():
+    """A 5 × 5 grid, a waypoint on every cell and four trajectories of the deterministic
+    optimal expert: the training samples are separated, so the likelihood keeps growing
+    along θ inside a large L1 ball."""
+    world = gridworld(size=5, slip=0.1)
+    waypoints = grid_waypoints(world.coords, every=1)
+    phi = successor_kernel_features(world.mdp, waypoints, coords=world.coords, c=1.0)
+    expert = value_iteration(world.mdp, world.true_reward).policy
+    demos = rollout(world.mdp, expert, 4, max_length=12, generator=torch.Generator().manual_seed(4))
+    return world, phi, demos
+
+
+def test_no_point_is_reported_solved_that_a_feasible_scaling_improves():
+    """The regression: a point taking 0 iterations and keeping the previous θ was reported
+    converged while 2θ was feasible and better. Every point reported converged must be
+    optimal to the relative tolerance: no feasible scaling of θ lowers the training loss, and
+    SciPy's optimum is not lower by more than the tolerance."""
+    world, phi, demos = _separable()
+    config = ApprenticeshipConfig(max_bound=4096, validation_fraction=0.25)
+    trainer = RBFLogisticApprenticeship(world.mdp, phi, demos, config=config)
+    result = trainer.fit()
+    assert not result.converged  # some points cannot be solved, and say so
+    assert any(p["path/converged"] == 1.0 and p["path/regularizer"] >= 512 for p in result.path)
+    for point, theta in zip(result.path, trainer.thetas, strict=True):
+        bound = point["path/regularizer"]
+        loss = point["path/train_log_loss"]
+        if point["path/converged"] != 1.0 or loss == 0 or bound == 0:
+            continue
+        room = bound / max(float(theta.abs().sum()), 1e-300)
+        for t in (1.0 + 1e-3, min(2.0, room)):
+            if t <= room:
+                assert logistic_loss(theta * t, trainer.train)[0] >= loss * (1 - 1e-6)
+        if bound <= 64:  # SciPy's SLSQP is reliable on the moderate points
+            reference = _scipy_objective(phi, world.mdp.allowed, trainer.train, bound=bound)
+            assert loss <= reference + 1e-6 * max(reference, 1e-12)
+
+
+def test_warnings_for_the_ends_of_the_path_and_a_small_hold_out():
+    world, phi = _world()
+    demos = _expert_demos(world, phi, _theta_star(phi.shape[-1]), 40, 4)
+    short = ApprenticeshipConfig(bounds=(0.0, 0.25, 0.5))  # too short: the loss still falls
+    result = RBFLogisticApprenticeship(world.mdp, phi, demos, config=short).fit()
+    assert result.chosen == 2
+    assert any("least regularised end" in w for w in result.warnings)
+    assert result.metrics["selection/at_path_end"] == 1.0
+    assert result.metrics["selection/warnings"] == len(result.warnings)
+    middle = RBFLogisticApprenticeship(
+        world.mdp, phi, demos, config=ApprenticeshipConfig(max_bound=64)
+    ).fit()
+    assert 0 < middle.chosen < len(middle.path) - 1
+    assert middle.metrics["selection/at_path_end"] == 0.0
+    assert not any("end of the path" in w for w in middle.warnings)
+    few = _expert_demos(world, phi, _theta_star(phi.shape[-1]), 5, 4)
+    small = RBFLogisticApprenticeship(
+        world.mdp, phi, few, config=ApprenticeshipConfig(max_bound=8)
+    ).fit()
+    assert small.metrics["selection/validation_trajectories"] == 2.0  # 30% of 5, rounded
+    assert any("hold-out holds 2 trajectories" in w for w in small.warnings)
+
+
+def test_extend_path_continues_until_the_choice_is_inside_and_resumes():
+    world, phi = _world()
+    demos = _expert_demos(world, phi, _theta_star(phi.shape[-1]), 40, 4)
+    full = ApprenticeshipConfig(max_bound=64)  # the reference: a long enough path
+    reference = RBFLogisticApprenticeship(world.mdp, phi, demos, config=full).fit()
+    config = ApprenticeshipConfig(bounds=(0.0, 0.5, 1.0), extend_path=20)
+    trainer = RBFLogisticApprenticeship(world.mdp, phi, demos, config=config)
+    result = trainer.fit()
+    assert trainer.done and 0 < result.chosen < len(result.path) - 1
+    path = trainer.regularizers
+    assert path[:3] == [0.0, 0.5, 1.0] and path[3:] == [2.0 * 2**k for k in range(len(path) - 3)]
+    # The extended path holds the reference's chosen B and chooses it.
+    assert result.regularizer == reference.regularizer
+    # Resumed half-way through the extension: the same result.
+    first = RBFLogisticApprenticeship(world.mdp, phi, demos, config=config)
+    first.fit(steps=len(path) - 1)
+    second = RBFLogisticApprenticeship(world.mdp, phi, demos, config=config)
+    second.load_state_dict(first.state_dict())
+    resumed = second.fit()
+    assert resumed.path == result.path and torch.equal(resumed.theta, result.theta)
+    assert next_regularizer([1.0, 0.1], constraint=False) == pytest.approx(0.01)
+    assert next_regularizer([0.0], constraint=True) == 1.0
+    assert next_regularizer([0.3], constraint=False) == 0.15

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from torch_irl.convex import (
+    l1_face,
     project_l1_ball,
     proximal_gradient,
     proximal_newton,
@@ -41,9 +42,12 @@ __all__ = [
     "ApprenticeshipResult",
     "RBFLogisticApprenticeship",
     "boltzmann_policy",
+    "logistic_duality_gap",
     "logistic_loss",
     "logistic_loss_hessian",
+    "next_regularizer",
     "regularizer_path",
+    "relative_gap",
 ]
 
 
@@ -69,8 +73,12 @@ class ApprenticeshipConfig:
         solver: ``"newton"`` (proximal Newton: FISTA / projected gradient on the exact
             second-order model, then a line search) or ``"fista"`` (FISTA / accelerated
             projected gradient on the loss itself).
-        tol: solve each point until the prox-gradient mapping ‖G(θ)‖∞ ≤ tol.
+        tol: solve each point until its relative duality gap (:func:`logistic_duality_gap`
+            over the objective) is ≤ tol.
         max_iters: most solver iterations per point (Newton or FISTA iterations).
+        extend_path: when the chosen point is the least regularised of the path, solve up to
+            this many more beyond it (B times, λ divided by, the path's last ratio), until it
+            is not (0: never).
     """
 
     regularizer: Literal["constraint", "penalty"] = "constraint"
@@ -85,6 +93,7 @@ class ApprenticeshipConfig:
     solver: Literal["newton", "fista"] = "newton"
     tol: float = 1e-8
     max_iters: int = 500
+    extend_path: int = 0
 
     def __post_init__(self) -> None:
         check_field_types(self)
@@ -122,6 +131,14 @@ class ApprenticeshipConfig:
             raise ValueError(f"tol must be positive, got {self.tol}")
         if self.max_iters < 1:
             raise ValueError(f"max_iters must be >= 1, got {self.max_iters}")
+        if self.extend_path < 0:
+            raise ValueError(f"extend_path must be >= 0, got {self.extend_path}")
+
+
+#: Fewer hold-out trajectories (or samples, for a split by samples) than these make the choice
+#: of the regulariser rest on too little to trust; the result says so.
+MIN_HOLD_OUT_TRAJECTORIES = 5
+MIN_HOLD_OUT_SAMPLES = 50
 
 
 def regularizer_path(config: ApprenticeshipConfig, *, lambda_max: float) -> list[float]:
@@ -139,6 +156,17 @@ def regularizer_path(config: ApprenticeshipConfig, *, lambda_max: float) -> list
         return sorted((float(v) for v in config.lambdas), reverse=True)
     grid = np.geomspace(lambda_max * config.lambda_ratio, lambda_max, config.n_lambdas)
     return [float(v) for v in grid[::-1]]
+
+
+def next_regularizer(path: list[float], *, constraint: bool) -> float:
+    """The point beyond the least-regularised end of a path: its last ratio once more, or
+    (a path of one point) B doubled (1 after B = 0) or λ halved."""
+    last = path[-1]
+    if len(path) >= 2 and path[-2] > 0 and last > 0:
+        return last * (last / path[-2])
+    if constraint:
+        return 2 * last if last > 0 else 1.0
+    return last / 2
 
 
 # -------------------------------------------------------------------------- the maths
@@ -231,15 +259,77 @@ def _logistic(
     value = -float(picked.sum()) / data.n
     visits = data.counts.sum(-1, keepdim=True)
     mu = log_mu.exp()
+    # n_x μ_a − n_xa, written as (n_x − n_xa) − n_x (1 − μ_a) with 1 − μ_a = −expm1(log μ_a)
+    # where μ_a is near 1: a near-deterministic policy's weights are then exact, where the
+    # plain difference rounds them to noise.
+    weight = torch.where(
+        mu > 0.5,
+        (visits - data.counts) + visits * torch.expm1(log_mu),
+        visits * mu - data.counts,
+    )
     n_features = data.features.shape[-1]
-    flat = data.features.reshape(-1, n_features)
-    grad = ((visits * mu - data.counts).reshape(-1) @ flat) / data.n
+    grad = (weight.reshape(-1) @ data.features.reshape(-1, n_features)) / data.n
     if not hessian:
         return value, grad, None
-    weighted = (visits * mu).reshape(-1, 1) * flat
-    mean = torch.einsum("ma,maf->mf", mu, data.features)
-    hess = (flat.T @ weighted - mean.T @ (visits * mean)) / data.n
+    # Σ_a μ_a (φ_a − φ̄)(φ_a − φ̄)ᵀ: the centred form has no cancellation when μ is nearly
+    # one-hot (Σ μφφᵀ − φ̄φ̄ᵀ subtracts two O(1) terms to leave one of O(1 − μ)).
+    centred = data.features - torch.einsum("ma,maf->mf", mu, data.features)[:, None, :]
+    centred = torch.where(data.allowed[..., None], centred, torch.zeros_like(centred))
+    weighted = (visits * mu)[..., None] * centred
+    hess = torch.einsum("maf,mag->fg", weighted, centred) / data.n
     return value, grad, 0.5 * (hess + hess.T)
+
+
+def logistic_duality_gap(
+    theta: torch.Tensor,
+    data: SampleCounts,
+    *,
+    bound: float | None = None,
+    penalty: float | None = None,
+) -> float:
+    """A certified bound on P(θ) − min P for the L1-regularised NLL, by Fenchel duality.
+
+    With the per-sample loss ℓ_i(z) = logsumexp(z) − z_{a_i} (z = θᵀφ(x_i, ·) over the
+    allowed actions), whose conjugate is ℓ_i*(u) = Σ_b q_b log q_b for q = u + e_{a_i} in the
+    simplex, the dual point is the gradient's, u_i = s·(μ_θ(·|x_i) − e_{a_i}):
+
+    - constraint ‖θ‖₁ ≤ B (s = 1): gap = θᵀ∇NLL + B‖∇NLL‖∞, the Frank-Wolfe gap;
+    - penalty λ‖θ‖₁: s = min(1, λ/‖∇NLL‖∞) makes u feasible, and
+      gap = NLL(θ) + λ‖θ‖₁ + (1/n) Σ_i Σ_b q_ib log q_ib, q_i = s·μ_θ(·|x_i) + (1 − s)·e_{a_i}.
+
+    Both are ≥ 0 and 0 exactly at a minimiser (weak and strong duality), whatever the scale of
+    the loss, which is what makes a tolerance on them mean the same at every point of a path.
+
+    Args:
+        theta: (F,) parameters (feasible for the constraint).
+        data: the samples.
+        bound: B of the constrained form; or
+        penalty: λ of the penalised form (exactly one of the two).
+
+    Returns:
+        The gap (clipped at 0 against rounding).
+    """
+    if (bound is None) == (penalty is None):
+        raise ValueError("give exactly one of bound and penalty")
+    value, grad = logistic_loss(theta, data)
+    largest = float(grad.abs().max())
+    if bound is not None:
+        return max(float(theta @ grad) + bound * largest, 0.0)
+    assert penalty is not None
+    scale = 1.0 if largest <= penalty else penalty / largest
+    mu = torch.softmax(boltzmann_logits(data.features, theta, data.allowed), dim=-1)
+    n_actions = mu.shape[-1]
+    # q for the samples of (x, a): s·μ_x + (1 − s)·e_a, one row per (visited state, action).
+    q = scale * mu[:, None, :] + (1 - scale) * torch.eye(n_actions, dtype=mu.dtype)
+    negentropy = torch.where(q > 0, q * q.clamp_min(1e-300).log(), torch.zeros_like(q)).sum(-1)
+    dual = float((data.counts * negentropy).sum()) / data.n
+    return max(value + penalty * float(theta.abs().sum()) + dual, 0.0)
+
+
+def relative_gap(gap: float, objective: float) -> float:
+    """min(gap, P)/P: a bound on (P(θ) − P*)/P(θ) for an objective P ≥ 0 (0 when P = 0,
+    which no point can improve on)."""
+    return 0.0 if objective <= 0 else min(gap, objective) / objective
 
 
 def zero_one_error(theta: torch.Tensor, data: SampleCounts) -> float:
@@ -265,6 +355,8 @@ class ApprenticeshipResult(PolicyOnly):
         n_steps: path points solved.
         metrics: the chosen point's metrics (for metrics.json).
         status: why training stopped, in one line.
+        warnings: what makes the choice doubtful, one line each: a chosen point at an end
+            of the path or short of the tolerance, too small a hold-out, separated samples.
     """
 
     theta: torch.Tensor
@@ -277,6 +369,7 @@ class ApprenticeshipResult(PolicyOnly):
     n_steps: int
     metrics: dict[str, float] = field(repr=False)
     status: str = ""
+    warnings: tuple[str, ...] = ()
 
 
 class RBFLogisticApprenticeship:
@@ -348,6 +441,7 @@ class RBFLogisticApprenticeship:
         self.path: list[dict[str, float]] = []
         self.history: list[dict[str, float]] = []
         self._lipschitz = 1.0
+        self._extended = 0  # points added by extend_path
 
     def _split(
         self, demos: Demonstrations, gen: torch.Generator
@@ -355,7 +449,9 @@ class RBFLogisticApprenticeship:
         cfg = self.config
         if cfg.split == "trajectories":
             a, b = demos.split(cfg.validation_fraction, generator=gen)
+            self.validation_trajectories: int | None = b.n_trajectories
             return a.pairs(), b.pairs()
+        self.validation_trajectories = None
         states, actions = demos.pairs()
         n_val = round(cfg.validation_fraction * len(states))
         if n_val == 0 or n_val == len(states):
@@ -399,6 +495,15 @@ class RBFLogisticApprenticeship:
             loss, grad, hess = logistic_loss_hessian(torch_theta(x), self.train)
             return loss, grad.cpu().double().numpy(), hess.cpu().double().numpy()
 
+        def certificate(x: np.ndarray, fx: float, gx: np.ndarray) -> float:
+            gap = logistic_duality_gap(
+                torch_theta(x),
+                self.train,
+                bound=value if constrained else None,
+                penalty=None if constrained else value,
+            )
+            return relative_gap(gap, fx + penalty(x))
+
         x0 = start.cpu().double().numpy()
         x0 = project_l1_ball(x0, value) if constrained else x0
         if cfg.solver == "newton":
@@ -410,6 +515,8 @@ class RBFLogisticApprenticeship:
                 indicator=constrained,
                 tol=cfg.tol,
                 max_iters=cfg.max_iters,
+                certificate=certificate,
+                face=l1_face(radius=value) if constrained else l1_face(penalty=value),
             )
         else:
             res = proximal_gradient(
@@ -420,6 +527,7 @@ class RBFLogisticApprenticeship:
                 tol=cfg.tol,
                 max_iters=cfg.max_iters,
                 lipschitz=self._lipschitz,
+                certificate=certificate,
             )
         self._lipschitz = res.lipschitz
         theta = torch_theta(res.x)
@@ -459,19 +567,35 @@ class RBFLogisticApprenticeship:
     # ------------------------------------------------------------------------ loop
     @property
     def total_steps(self) -> int:
-        """The number of path points."""
+        """The number of path points (it grows as ``extend_path`` extends the path)."""
         return len(self.regularizers)
+
+    def _extends(self) -> bool:
+        """Whether the solved path ends at the chosen point with extensions left to try."""
+        return (
+            self.step >= len(self.regularizers)
+            and self._extended < self.config.extend_path
+            and self.chosen() == self.step - 1
+        )
 
     @property
     def done(self) -> bool:
-        """Every path point is solved."""
-        return self.step >= self.total_steps
+        """Every path point is solved (and the chosen one is not at an end still to extend)."""
+        return self.step >= len(self.regularizers) and not self._extends()
 
     def fit(self, steps: int | None = None) -> ApprenticeshipResult:
         """Solve the remaining path points (at most ``steps`` more now), warm-starting each
         from the previous solution, then choose the best on the hold-out split."""
-        stop = fit_stop(self.step, self.total_steps, steps)
-        while self.step < stop:
+        most = len(self.regularizers) + self.config.extend_path - self._extended
+        stop = fit_stop(self.step, most, steps)
+        while self.step < stop and not self.done:
+            if self._extends():
+                self.regularizers.append(
+                    next_regularizer(
+                        self.regularizers, constraint=self.config.regularizer == "constraint"
+                    )
+                )
+                self._extended += 1
             start_time = time.perf_counter()
             start = (
                 self.thetas[-1]
@@ -493,6 +617,52 @@ class RBFLogisticApprenticeship:
                 self.logger(self.step, metrics)
         return self.result()
 
+    def _warnings(self, best: int) -> tuple[str, ...]:
+        """Why the choice at ``best`` may not be the right one (for the result)."""
+        name = "B" if self.config.regularizer == "constraint" else "λ"
+        chosen = f"{name} = {self.regularizers[best]:.4g}"
+        out = []
+        if len(self.path) > 1 and best == 0:
+            out.append(
+                f"the chosen {chosen} is the most regularised end of the path (θ = 0, a "
+                "uniform policy): the hold-out prefers no fit; check the features and data"
+            )
+        if self.done and len(self.path) > 1 and best == len(self.path) - 1:
+            more = "trainer.max_bound" if name == "B" else "trainer.lambda_ratio"
+            out.append(
+                f"the chosen {chosen} is the least regularised end of the path, where the "
+                f"hold-out criterion still falls: extend the path ({more}, or "
+                "trainer.extend_path)"
+            )
+        point = self.path[best]
+        if point["path/converged"] != 1.0:
+            out.append(
+                f"the chosen {chosen} did not meet tol = {self.config.tol:g} (relative "
+                f"duality gap {point['path/optimality']:.2g})"
+            )
+        if self.validation_trajectories is not None:
+            if self.validation_trajectories < MIN_HOLD_OUT_TRAJECTORIES:
+                out.append(
+                    f"the hold-out holds {self.validation_trajectories} "
+                    f"trajector{'y' if self.validation_trajectories == 1 else 'ies'} "
+                    f"({self.validation.n} samples): the regulariser is chosen on too little "
+                    "data to trust (more demonstrations, or a larger validation_fraction)"
+                )
+        elif self.validation.n < MIN_HOLD_OUT_SAMPLES:
+            out.append(
+                f"the hold-out holds {self.validation.n} samples: the regulariser is chosen "
+                "on too little data to trust"
+            )
+        separated = [i for i, p in enumerate(self.path) if p["path/train_log_loss"] == 0.0]
+        if separated:
+            first = self.regularizers[separated[0]]
+            out.append(
+                f"the training samples are separated from {name} = {first:.4g} on: their "
+                "likelihood is 1 to float64 precision there, so such points cannot be told "
+                "apart"
+            )
+        return tuple(out)
+
     def result(self) -> ApprenticeshipResult:
         """The current result (the best point among those solved so far)."""
         best = self.chosen()
@@ -502,16 +672,28 @@ class RBFLogisticApprenticeship:
             else torch.zeros(self.features.shape[-1], dtype=self.mdp.dtype)
         )
         theta = theta.to(self.mdp.device)
-        metrics = {} if best < 0 else {**self.path[best], "selection/index": float(best)}
         name = "B" if self.config.regularizer == "constraint" else "λ"
         solved = f"{self.step} of {self.total_steps} path points solved"
+        metrics: dict[str, float] = {}
+        warned: tuple[str, ...] = ()
         if best >= 0:
+            warned = self._warnings(best)
+            metrics = {
+                **self.path[best],
+                "selection/index": float(best),
+                "selection/at_path_end": float(len(self.path) > 1 and best in (0, self.step - 1)),
+                "selection/validation_samples": float(self.validation.n),
+                "selection/warnings": float(len(warned)),
+            }
+            if self.validation_trajectories is not None:
+                metrics["selection/validation_trajectories"] = float(self.validation_trajectories)
             loss, error = (self.path[best][f"path/validation_{k}"] for k in ("log_loss", "error"))
             unmet = sum(p["path/converged"] != 1.0 for p in self.path)
             status = (
                 f"{'path done' if self.done else solved}: chose {name} = "
                 f"{self.regularizers[best]:.4g} (hold-out log-loss {loss:.3g}, error {error:.3g})"
                 + (f"; {unmet} points did not meet tol" if unmet else "")
+                + (f"; {len(warned)} warnings" if warned else "")
             )
         else:
             status = solved
@@ -526,6 +708,7 @@ class RBFLogisticApprenticeship:
             n_steps=self.step,
             metrics=metrics,
             status=status,
+            warnings=warned,
         )
 
     def named_parameters(self) -> Iterator[tuple[str, torch.Tensor]]:
@@ -552,16 +735,20 @@ class RBFLogisticApprenticeship:
             "path": [dict(p) for p in self.path],
             "history": [dict(h) for h in self.history],
             "lipschitz": self._lipschitz,
+            "extended": self._extended,
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore :meth:`state_dict` output (from a trainer built with the same arguments).
 
         Raises:
-            ValueError: the saved path differs from this trainer's.
+            ValueError: the saved path differs from this trainer's (beyond its extension).
         """
-        if list(state["regularizers"]) != self.regularizers:
+        saved, extended = list(state["regularizers"]), int(state["extended"])
+        planned = self.regularizers[: len(self.regularizers) - self._extended]
+        if saved[: len(saved) - extended] != planned or extended > self.config.extend_path:
             raise ValueError("the saved regulariser path differs from this trainer's")
+        self.regularizers, self._extended = saved, extended
         self.step = int(state["step"])
         self.thetas = [t.clone() for t in state["thetas"]]
         self.path = [dict(p) for p in state["path"]]

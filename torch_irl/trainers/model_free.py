@@ -160,6 +160,7 @@ class TDResult(PolicyOnly):
         n_steps: trainer steps taken.
         metrics: totals for metrics.json.
         status: where training stands, in one line.
+        warnings: what makes the result doubtful, one line each (none yet).
     """
 
     q_values: torch.Tensor
@@ -173,6 +174,7 @@ class TDResult(PolicyOnly):
     n_steps: int
     metrics: dict[str, float] = field(repr=False)
     status: str = ""
+    warnings: tuple[str, ...] = ()
 
 
 class TemporalDifference:

@@ -94,6 +94,12 @@ class TrainerResult(Protocol):
         """Why training stopped (or where it stands), in one line for the user."""
         ...
 
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """What makes the result doubtful, one line each (the runner logs them and writes
+        them to metrics.json)."""
+        ...
+
 
 @dataclass(frozen=True)
 class RewardResult:
@@ -107,6 +113,7 @@ class RewardResult:
         n_steps: steps taken in total.
         metrics: the last step's metrics (for metrics.json).
         status: why training stopped, in one line.
+        warnings: what makes the result doubtful, one line each.
     """
 
     reward: torch.Tensor
@@ -116,6 +123,7 @@ class RewardResult:
     n_steps: int
     metrics: dict[str, float] = field(default_factory=dict, repr=False)
     status: str = ""
+    warnings: tuple[str, ...] = ()
 
 
 class StepBudget(ABC):
