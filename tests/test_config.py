@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from torch_irl.config import ConfigError, config_to_dict, load_config, parse_config
 from torch_irl.trainers import MaxEntConfig
@@ -149,3 +150,29 @@ def test_cli_config_errors_exit_2_without_traceback_or_output(tmp_path, text, ar
     assert "Traceback" not in out.stderr and re.search(match, out.stderr), out.stderr
     assert out.stderr.startswith(f"error: {path}") or "--set" in out.stderr
     assert not (tmp_path / "run").exists() and not (tmp_path / "runs").exists()
+
+
+def test_a_generated_map_is_named_by_its_seed_everywhere():
+    """Map k of a config is the builder's world from generator seed k: the run's seed by
+    default (seed 0: the default map), or world.seed."""
+    from torch_irl.envs import drone_world, objectworld
+    from torch_irl.experiment import build
+
+    def built(seed, world):
+        expert = {"policy": "optimal", "n_demos": 10, "max_length": 20}
+        return build(parse_config({"seed": seed, "world": world, "expert": expert})).world
+
+    def map_k(k):
+        return torch.Generator().manual_seed(k)
+
+    assert built(0, {"kind": "drone"}).layout == drone_world().layout  # the default map
+    assert built(2, {"kind": "drone"}).layout == drone_world(generator=map_k(2)).layout
+    assert built(7, {"kind": "drone", "seed": 1}).layout == drone_world(generator=map_k(1)).layout
+    small = {"kind": "objectworld", "grid_size": 8}
+    ours = built(3, small)
+    theirs = objectworld(8, generator=map_k(3))
+    assert torch.equal(ours.true_reward, theirs.true_reward)
+    with pytest.raises(ConfigError, match=r"world\.seed"):
+        parse_config({"world": {"kind": "drone", "seed": "one"}})
+    with pytest.raises(ConfigError, match="unknown key"):
+        parse_config({"world": {"kind": "gridworld", "seed": 1}})  # not a generated world

@@ -94,7 +94,9 @@ def test_every_shipped_config_runs_end_to_end(config, tmp_path, capsys):
         policy.sum(-1)[policy.sum(-1) > 0], torch.ones_like(policy.sum(-1)[policy.sum(-1) > 0])
     )
     if trainer in REWARD_LEARNERS:
-        assert metrics["steps"] <= 3 and np.isfinite(metrics["eval/evd"])
+        assert metrics["steps"] <= 3
+        # (after 3 steps the greedy policy of the reward may never arrive: then it is skipped)
+        assert np.isfinite(metrics.get("eval/evd", np.nan)) or "eval/evd" in metrics["skipped"]
         reward = torch.load(run / "reward.pt")
         assert reward.ndim in (1, 2) and torch.isfinite(reward).all()
         if trainer == "abbeel_ng":

@@ -15,6 +15,7 @@ from torch_irl.metrics import (
     expected_value_difference,
     negative_log_likelihood,
     policy_agreement,
+    reach_probability,
     reward_correlation,
     success_probability,
     success_rate,
@@ -134,3 +135,33 @@ def test_success_probability_against_a_backward_recursion_and_sampling():
     assert abs(sampled - exact) < 4 * np.sqrt(exact * (1 - exact) / 20_000) + 1e-9
     with pytest.raises(ValueError, match="together"):
         success_probability(mdp, policy, max_length=3, failure=world.info["failure"])
+
+
+def test_reach_probability_from_every_state_against_a_backward_recursion():
+    world = drone_world(layout=["P..S", ".T.D", "B..."], wind=0.2)
+    mdp = world.mdp
+    policy = soft_value_iteration(
+        mdp.replace(discount=0.9), world.true_reward, temperature=1.0
+    ).policy
+    dense, pi, terminal = as_numpy(mdp.to_dense()), as_numpy(policy), as_numpy(mdp.terminal)
+    fail, fail_state = as_numpy(world.info["failure"]), world.info["failure_state"]
+    for limit in (0, 1, 7, 60):
+        reach = reach_probability(mdp, policy, max_length=limit)
+        oracle = _backward_success(dense, pi, terminal, None, 0, limit)
+        np.testing.assert_allclose(as_numpy(reach), oracle, atol=1e-12)
+        clean = reach_probability(
+            mdp, policy, max_length=limit, failure=world.info["failure"], failure_state=fail_state
+        )
+        oracle = _backward_success(dense, pi, terminal, fail, fail_state, limit)
+        np.testing.assert_allclose(as_numpy(clean), oracle, atol=1e-12)
+    # A time-indexed policy: π_k at decision k, from every state (a loop over steps).
+    h = 6
+    logits = torch.randn(h, *policy.shape, generator=torch.Generator().manual_seed(0))
+    pis = torch.softmax(logits.double().masked_fill(~mdp.allowed, float("-inf")), dim=-1)
+    timed = mdp.replace(horizon=h)
+    f = terminal.astype(float)
+    for k in reversed(range(h)):
+        f = np.where(terminal, 1.0, np.einsum("sa,sat,t->s", as_numpy(pis[k]), dense, f))
+    np.testing.assert_allclose(as_numpy(reach_probability(timed, pis, max_length=h)), f, atol=1e-12)
+    with pytest.raises(ValueError, match="fewer than"):
+        reach_probability(timed, pis, max_length=h + 1)

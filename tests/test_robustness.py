@@ -340,7 +340,9 @@ def test_metrics_json_is_plain_json(tmp_path):
     run_dir = tmp_path / "run"
     assert train_main(_args(GRID, run_dir)) == 0
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    assert all(isinstance(v, int | float | str | bool | dict) for v in metrics.values()), metrics
+    plain = int | float | str | bool | dict | list
+    assert all(isinstance(v, plain) for v in metrics.values()), metrics
+    assert all(isinstance(w, str) for w in metrics["warnings"])
 
 
 # ------------------------------------------------------ B1. finite divergence, B2. accuracy

@@ -100,9 +100,11 @@ class WorldConfig:
     Attributes:
         kind: ``gridworld``, ``objectworld``, ``drone``, ``random``, ``gymnasium`` or ``file``.
         params: the other keys of the section: the keyword arguments of the world's builder
-            (``torch_irl.envs.gridworld`` etc.; see docs/worlds/), for ``gymnasium`` ``id``,
-            ``kwargs``, ``discount``, ``horizon``, for ``file`` ``path`` (a world ``.npz``,
-            relative to the config file).
+            (``torch_irl.envs.gridworld`` etc.; see docs/worlds/), and for a generated map
+            (objectworld, drone, random) ``seed``, the map's seed (null: the run's seed; map
+            k is the builder's world with ``generator=torch.Generator().manual_seed(k)``);
+            for ``gymnasium`` ``id``, ``kwargs``, ``discount``, ``horizon``, for ``file``
+            ``path`` (a world ``.npz``, relative to the config file).
     """
 
     kind: Literal["gridworld", "objectworld", "drone", "random", "gymnasium", "file"] = "gridworld"
@@ -278,12 +280,16 @@ class EvaluationConfig:
         temperature: τ of the soft expected value difference.
         every: also evaluate every this many trainer steps, so that the ``eval/`` metrics
             are curves in TensorBoard (0: only at the end).
+        reach_threshold: a non-terminal state from which the learned policy reaches a
+            terminal state (the goal) with a lower probability within ``max_length`` steps
+            is a trap state (``eval/reach_share``, ``trap_states.json``).
     """
 
     n_episodes: int = 1000
     max_length: int = 200
     temperature: float = 1.0
     every: int = 0
+    reach_threshold: float = 0.5
 
     def __post_init__(self) -> None:
         check_field_types(self)
@@ -291,6 +297,10 @@ class EvaluationConfig:
         _require(self.max_length >= 1, f"max_length must be >= 1, got {self.max_length}")
         _require(self.temperature > 0, f"temperature must be positive, got {self.temperature}")
         _require(self.every >= 0, f"every must be >= 0, got {self.every}")
+        _require(
+            0.0 < self.reach_threshold <= 1.0,
+            f"reach_threshold must lie in (0, 1], got {self.reach_threshold}",
+        )
 
 
 @dataclass(frozen=True)
@@ -329,7 +339,8 @@ class ExperimentConfig:
 
     Attributes:
         name: the run's name (default: the config file's stem).
-        seed: seeds the world, the demonstrations, the model and evaluation.
+        seed: seeds the demonstrations, the model and evaluation, and a generated world's
+            map (unless `world.seed` names it: map k is drawn from generator seed k).
         device: ``cpu`` or ``cuda``.
         dtype: ``float64`` or ``float32``.
         world, learner, expert, features, reward, trainer, evaluation, logging: the sections.
@@ -505,7 +516,22 @@ def _world_keys(kind: str) -> tuple[dict[str, Any], dict[str, Any]]:
         for n, p in sig.parameters.items()
         if n in keys and p.default is not inspect.Parameter.empty
     }
+    if generated_world(kind):  # the map's seed: map k is the builder's generator seed k
+        keys[MAP_SEED] = int | None
+        defaults[MAP_SEED] = None
     return keys, defaults
+
+
+#: The world key that names a generated map: its builder's generator is seeded with it
+#: (null: the run's ``seed``), so that map k is ``builder(generator=manual_seed(k))``.
+MAP_SEED = "seed"
+
+
+def generated_world(kind: str) -> bool:
+    """Whether a world kind draws its map from a random generator (``objectworld``,
+    ``drone``, ``random``): the builder takes a ``generator``."""
+    builder = WORLD_BUILDERS.get(kind)
+    return builder is not None and "generator" in inspect.signature(builder).parameters
 
 
 def _world_from(data: Mapping[str, Any]) -> WorldConfig:

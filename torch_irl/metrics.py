@@ -21,6 +21,7 @@ __all__ = [
     "expected_value_difference",
     "negative_log_likelihood",
     "policy_agreement",
+    "reach_probability",
     "reward_correlation",
     "success_probability",
     "success_rate",
@@ -211,6 +212,62 @@ def success_rate(
 
 
 @torch.no_grad()
+def reach_probability(
+    mdp: TabularMDP,
+    policy: torch.Tensor,
+    *,
+    max_length: int,
+    failure: torch.Tensor | None = None,
+    failure_state: int | None = None,
+) -> torch.Tensor:
+    """The exact probability of reaching a terminal state within ``max_length`` decisions,
+    from every state.
+
+    The backward recursion h_L = 0, h_k(s) = Σ_a π_k(a|s) Σ_s' P(s'|s, a) w_{k+1}(s') with
+    w(s') = 1 on terminal states and h_{k+1}(s') elsewhere (1 on terminal states themselves:
+    they have arrived). With a failure table, a failure's arrival at ``failure_state`` does
+    not count: h_k(s) loses Σ_a π_k(a|s) failure(s, a) w_{k+1}(failure_state), so that h is
+    the probability of arriving *without any failure* (the drone's crash-free delivery).
+
+    Args:
+        mdp: the MDP (with terminal states).
+        policy: (S, A) or time-indexed (H, S, A) policy (H ≥ ``max_length``).
+        max_length: the step limit L.
+        failure: optional (S, A) probability that a decision fails (the drone world's
+            ``info["failure"]``).
+        failure_state: where a failure lands (the drone's ``info["failure_state"]``);
+            required with ``failure``.
+
+    Returns:
+        (S,) probabilities, 1 on terminal states.
+
+    Raises:
+        ValueError: ``failure`` without ``failure_state``, a time-indexed policy shorter than
+            ``max_length``, or a negative ``max_length``.
+    """
+    if (failure is None) != (failure_state is None):
+        raise ValueError("give failure and failure_state together")
+    if max_length < 0:
+        raise ValueError(f"max_length must be >= 0, got {max_length}")
+    pi = mdp.check_policy(policy.detach())
+    if pi.ndim == 3 and pi.shape[0] < max_length:
+        raise ValueError(
+            f"the time-indexed policy has {pi.shape[0]} steps, fewer than {max_length}"
+        )
+    arrived = mdp.terminal.to(mdp.dtype)
+    fail = None if failure is None else failure.to(device=mdp.device, dtype=mdp.dtype)
+    h = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
+    for k in reversed(range(max_length)):
+        w = torch.where(mdp.terminal, arrived, h)
+        gain = mdp.expected_next(w)
+        if fail is not None:
+            assert failure_state is not None
+            gain = gain - fail * w[failure_state]
+        step = pi[k] if pi.ndim == 3 else pi
+        h = (torch.where(mdp.decides, step, torch.zeros_like(step)) * gain).sum(-1)
+    return torch.where(mdp.terminal, arrived, h.clamp(0.0, 1.0))
+
+
 def success_probability(
     mdp: TabularMDP,
     policy: torch.Tensor,
@@ -220,10 +277,8 @@ def success_probability(
     failure: torch.Tensor | None = None,
     failure_state: int | None = None,
 ) -> float:
-    """The exact probability of reaching a terminal state within ``max_length`` decisions.
-
-    The forward pass D_{t+1}(s') = Σ_{s,a} D_t(s) π(a|s) P(s'|s, a) over non-terminal states,
-    summing the mass that enters a terminal state (no sampling noise, unlike
+    """The exact probability of reaching a terminal state within ``max_length`` decisions
+    from the start distribution: p₀ · :func:`reach_probability` (no sampling noise, unlike
     :func:`success_rate`).
 
     Args:
@@ -234,30 +289,14 @@ def success_probability(
         failure: optional (S, A) probability that a decision fails (the drone world's
             ``info["failure"]``); with it, the probability of succeeding *without any
             failure* (the drone's crash-free delivery rate).
-        failure_state: where a failure lands (the drone's ``info["failure_state"]``), whose
-            incoming mass includes the failures; required with ``failure``.
+        failure_state: where a failure lands (the drone's ``info["failure_state"]``);
+            required with ``failure``.
 
     Raises:
-        ValueError: ``failure`` without ``failure_state``, or a time-indexed policy shorter
-            than ``max_length``.
+        ValueError: as :func:`reach_probability`.
     """
-    if (failure is None) != (failure_state is None):
-        raise ValueError("give failure and failure_state together")
-    pi = mdp.check_policy(policy.detach())
-    if pi.ndim == 3 and pi.shape[0] < max_length:
-        raise ValueError(
-            f"the time-indexed policy has {pi.shape[0]} steps, fewer than {max_length}"
-        )
     p0 = mdp.initial if initial is None else _start(mdp, initial)
-    done = float(p0[mdp.terminal].sum())
-    d = torch.where(mdp.terminal, torch.zeros_like(p0), p0)
-    for t in range(max_length):
-        step = pi[t] if pi.ndim == 3 else pi
-        mass = d[:, None] * torch.where(mdp.decides, step, torch.zeros_like(step))
-        arrive = mdp.push(mass)
-        if failure is not None:
-            lost = (mass * failure.to(device=mdp.device, dtype=mdp.dtype)).sum()
-            arrive[failure_state] = (arrive[failure_state] - lost).clamp(min=0.0)
-        done += float(arrive[mdp.terminal].sum())
-        d = torch.where(mdp.terminal, torch.zeros_like(arrive), arrive)
-    return done
+    reach = reach_probability(
+        mdp, policy, max_length=max_length, failure=failure, failure_state=failure_state
+    )
+    return float(p0 @ reach)

@@ -148,6 +148,10 @@ def reference() -> str:
     for kind, builder in cfg.WORLD_BUILDERS.items():
         keys, defaults = cfg._world_keys(kind)
         docs = _doc_items(builder.__doc__, "Args")
+        docs[cfg.MAP_SEED] = (
+            "the map's seed: the world is the builder's with `generator` seeded by it, so "
+            "that map k is the same map wherever it is named (null: the run's `seed`)"
+        )
         rows = [
             (k, _type(t), _fmt(defaults.get(k, inspect.Parameter.empty)), docs.get(k, ""))
             for k, t in keys.items()

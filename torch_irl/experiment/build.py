@@ -13,7 +13,13 @@ from typing import Any
 
 import torch
 
-from torch_irl.config import WORLD_BUILDERS, ConfigError, ExperimentConfig
+from torch_irl.config import (
+    MAP_SEED,
+    WORLD_BUILDERS,
+    ConfigError,
+    ExperimentConfig,
+    generated_world,
+)
 from torch_irl.data import Demonstrations, rollout
 from torch_irl.envs import World, from_gymnasium
 from torch_irl.envs.file import load_world
@@ -51,8 +57,9 @@ class Setup:
 
 
 def seeded(config: ExperimentConfig, offset: int) -> torch.Generator:
-    """The run's random source number ``offset`` (world 1, demos 2, split 3, model 4,
-    trainer 5, evaluation 6, pictures 7)."""
+    """The run's random source number ``offset`` (demos 2, split 3, model 4, trainer 5,
+    evaluation 6, pictures 7; a generated world's map is seeded by ``world.seed``, by
+    default the run's seed itself)."""
     return torch.Generator().manual_seed(config.seed * 1000 + offset)
 
 
@@ -100,8 +107,11 @@ def _build_world(config: ExperimentConfig, dtype: torch.dtype) -> World:
                 env, discount=params["discount"], horizon=params["horizon"], dtype=dtype
             )
         builder = WORLD_BUILDERS[kind]
-        if kind in ("objectworld", "drone", "random"):
-            params["generator"] = seeded(config, 1)
+        if generated_world(kind):  # map k: the builder's world from generator seed k
+            map_seed = params.pop(MAP_SEED)
+            params["generator"] = torch.Generator().manual_seed(
+                config.seed if map_seed is None else map_seed
+            )
         return builder(**params, dtype=dtype)
     except FileNotFoundError as err:
         raise ConfigError(f"world.path: {err}") from None

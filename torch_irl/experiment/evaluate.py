@@ -21,6 +21,7 @@ from torch_irl.metrics import (
     expected_value_difference,
     negative_log_likelihood,
     policy_agreement,
+    reach_probability,
     reward_correlation,
     success_rate,
 )
@@ -40,10 +41,18 @@ class Evaluation:
     Attributes:
         metrics: tag → value.
         skipped: tag → why it was not computed.
+        trap_states: the non-terminal states from which the learned policy reaches a
+            terminal state (the goal) with probability below ``evaluation.reach_threshold``
+            within ``evaluation.max_length`` steps, one record each (``state``, its
+            ``reach_probability``, and its ``coords`` in a grid world), for
+            ``trap_states.json``.
+        warnings: what the metrics show to be wrong, one line each.
     """
 
     metrics: dict[str, float]
     skipped: dict[str, str] = field(default_factory=dict)
+    trap_states: list[dict[str, object]] = field(default_factory=list)
+    warnings: tuple[str, ...] = ()
 
 
 def acting_policy(setup: Setup, result: TrainerResult) -> torch.Tensor:
@@ -74,16 +83,24 @@ def evaluate(setup: Setup, result: TrainerResult) -> Evaluation:
         for key in ("eval/evd", "eval/evd_soft", "eval/reward_correlation"):
             skipped[key] = NO_REWARD
     else:
-        out["eval/evd"] = expected_value_difference(mdp, true, reward)
+        try:
+            out["eval/evd"] = expected_value_difference(mdp, true, reward)
+        except ValueError as err:  # the learned reward's greedy policy is improper
+            skipped["eval/evd"] = f"the learned reward's optimal policy cannot be evaluated: {err}"
         out["eval/reward_correlation"] = reward_correlation(true, reward, mdp=mdp)
         if mdp.horizon is None and mdp.discount == 1.0:
             skipped["eval/evd_soft"] = (
                 "a shortest path (γ = 1, no horizon): soft values may diverge"
             )
         else:
-            out["eval/evd_soft"] = expected_value_difference(
-                mdp, true, reward, soft=True, temperature=cfg.temperature
-            )
+            try:
+                out["eval/evd_soft"] = expected_value_difference(
+                    mdp, true, reward, soft=True, temperature=cfg.temperature
+                )
+            except ValueError as err:
+                skipped["eval/evd_soft"] = (
+                    f"the learned reward's soft-optimal policy cannot be evaluated: {err}"
+                )
     out["eval/policy_agreement"] = policy_agreement(acting, expert, mdp=mdp)
     out["eval/policy_agreement_weighted"] = policy_agreement(
         acting, expert, mdp=mdp, weights=state_visitation(mdp, expert)
@@ -96,9 +113,35 @@ def evaluate(setup: Setup, result: TrainerResult) -> Evaluation:
     if setup.validation_demos is not None:
         log_policy = result.policy.detach().cpu().clamp_min(1e-12).log()
         out["eval/nll_validation"] = negative_log_likelihood(log_policy, setup.validation_demos)
+    traps: list[dict[str, object]] = []
+    warned: list[str] = []
     if bool(mdp.terminal.any()):
         failure = world.info.get("failure")
         for prefix, pol in (("eval/", acting), ("eval/expert_", expert)):
+            limit = _episode_limit(setup, pol)
+            reach = reach_probability(mdp, pol, max_length=limit)
+            live = ~mdp.terminal
+            trapped = live & (reach < cfg.reach_threshold)
+            out[f"{prefix}reach_share"] = 1.0 - float(trapped.sum()) / float(live.sum())
+            out[f"{prefix}success_probability"] = float(mdp.initial @ reach)
+            if failure is not None:
+                clean = reach_probability(
+                    mdp,
+                    pol,
+                    max_length=limit,
+                    failure=failure,
+                    failure_state=world.info["failure_state"],
+                )
+                out[f"{prefix}crash_free_rate"] = float(mdp.initial @ clean)
+            if prefix == "eval/":
+                out["eval/trap_states"] = float(trapped.sum())
+                traps = _trap_records(setup, trapped, reach)
+                if traps:
+                    warned.append(
+                        f"the learned policy reaches a terminal state with probability < "
+                        f"{cfg.reach_threshold:g} within {limit} steps from {len(traps)} of "
+                        f"{int(live.sum())} non-terminal states (trap_states.json)"
+                    )
             stats = success_rate(
                 mdp,
                 pol,
@@ -114,7 +157,26 @@ def evaluate(setup: Setup, result: TrainerResult) -> Evaluation:
             if mdp.horizon is None and pol.ndim == 2:  # exact, and finite for any policy
                 capped = mdp.replace(horizon=cfg.max_length)
                 out[f"{prefix}return_within_limit"] = expected_return(capped, true, pol)
-    return Evaluation(out, skipped)
+    else:
+        for key in ("eval/reach_share", "eval/trap_states", "eval/success_probability"):
+            skipped[key] = "the world has no terminal states to reach"
+    return Evaluation(out, skipped, traps, tuple(warned))
+
+
+def _trap_records(
+    setup: Setup, trapped: torch.Tensor, reach: torch.Tensor
+) -> list[dict[str, object]]:
+    """One record per trapped state, least likely to arrive first."""
+    states = trapped.nonzero().flatten()
+    states = states[reach[states].argsort(stable=True)]
+    coords = setup.world.coords
+    records: list[dict[str, object]] = []
+    for s in states.tolist():
+        record: dict[str, object] = {"state": s, "reach_probability": float(reach[s])}
+        if coords is not None:
+            record["coords"] = [int(c) for c in coords[s]]
+        records.append(record)
+    return records
 
 
 def pictures(setup: Setup, result: TrainerResult) -> dict[str, np.ndarray]:

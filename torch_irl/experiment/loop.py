@@ -1,9 +1,9 @@
 """The run loop: the run directory, chunked training with checkpoints, resume, the outputs.
 
 Files of a run directory (docs/quickstart.md): ``config.yaml``, ``demos_*.npz``,
-``tensorboard/``, ``checkpoint.pt``, ``metrics.json``, ``policy.pt``, ``parameters.pt``,
-``reward.pt`` (trainers that learn a reward) and one PNG per trainer figure; every file is
-written atomically.
+``tensorboard/``, ``checkpoint.pt``, ``metrics.json``, ``trap_states.json`` (worlds with
+terminal states), ``policy.pt``, ``parameters.pt``, ``reward.pt`` (trainers that learn a
+reward) and one PNG per trainer figure; every file is written atomically.
 
 A run writes, in this order: the directory, its lock, ``config.yaml``, ``demos_train.npz``,
 ``demos_validation.npz``, the step-0 ``checkpoint.pt`` (which records the run's inputs:
@@ -493,6 +493,17 @@ def _train_and_evaluate(current: _Run, logger: RunLogger) -> dict[str, Any]:
     logger.scalars(trainer.step, {k: v for k, v in final.items() if k not in last})
     if evaluation.skipped:
         logger.text("eval/skipped", _markdown_table(evaluation.skipped, ("metric", "why")))
+    warnings = [*result.warnings, *evaluation.warnings]
+    if warnings:
+        logger.text("warnings", "\n".join(f"- {w}" for w in warnings))
+    if "eval/trap_states" in evaluation.metrics:
+        cfg = setup.config.evaluation
+        traps = {
+            "reach_threshold": cfg.reach_threshold,
+            "max_length": cfg.max_length,
+            "states": evaluation.trap_states,
+        }
+        atomic_write_text(run_dir / "trap_states.json", json.dumps(traps, indent=1) + "\n")
     if log.histogram_every:
         logger.histograms(trainer.named_parameters(), trainer.step)
     for name, image in {**pictures(setup, result), **trainer.figures()}.items():
@@ -511,6 +522,7 @@ def _train_and_evaluate(current: _Run, logger: RunLogger) -> dict[str, Any]:
         **final,
         **evaluation.metrics,
         "skipped": evaluation.skipped,
+        "warnings": warnings,
     }
     atomic_write_text(
         run_dir / "metrics.json", json.dumps(summary, indent=2, sort_keys=True) + "\n"

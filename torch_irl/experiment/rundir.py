@@ -61,6 +61,7 @@ WRITTEN = (
     "config.yaml",
     "checkpoint.pt",
     "metrics.json",
+    "trap_states.json",
     "demos_*.npz",
     "tensorboard",
     "*.pt",
