@@ -98,21 +98,32 @@ class Stopping:
 
     A dtype resolves steps down to about ε·‖x‖ (float32: ε = 1.2e-7), so the rule cannot be
     met when tol·(1 − ρ)/ρ is below that (float32 at γ = 0.99 with tol = 1e-5 needs 1e-7).
-    Once the steps have stayed at the values' resolution (≤ 8 ε·‖x‖, rounding noise) for 50
-    sweeps, it stops with ``converged`` False and warns, with the accuracy reached, instead
-    of running to ``max_iters``.
+    Once the steps have stayed at the values' resolution (≤ 8 ε·‖x‖, rounding noise) for
+    ``patience`` steps (50 sweeps), it stops with ``converged`` False and warns, with the
+    accuracy reached, instead of running to ``max_iters``.
+
+    A solver that is not a plain iteration (Newton's method, ``torch_irl.planning.newton``)
+    applies the same rule to the plain step T(x) − x of each of its iterates, and may give
+    the rate for γ = 1 itself (:meth:`observe`'s ``rate``).
 
     Args:
         mdp: the MDP (its discount and dtype).
         tol: the relative accuracy asked for.
         norm: ``"max"`` for values, ``"l1"`` for visitation.
         what: the iteration's name, for the warning.
+        patience: steps at the resolution before it gives up.
     """
 
     def __init__(
-        self, mdp: TabularMDP, tol: float, *, norm: str = "max", what: str = "the iteration"
+        self,
+        mdp: TabularMDP,
+        tol: float,
+        *,
+        norm: str = "max",
+        what: str = "the iteration",
+        patience: int = 50,
     ) -> None:
-        self.tol, self.norm, self.what = tol, norm, what
+        self.tol, self.norm, self.what, self.patience = tol, norm, what, patience
         self.discount = mdp.discount
         self.eps = torch.finfo(mdp.dtype).eps
         self.dtype = str(mdp.dtype).replace("torch.", "")
@@ -127,19 +138,23 @@ class Stopping:
         """Whether to stop after the step ``old`` → ``new`` (``converged`` says why)."""
         return self.observe(self._size(new - old), self._size(new))
 
-    def observe(self, delta: float, size: float) -> bool:
+    def observe(self, delta: float, size: float, *, rate: float | None = None) -> bool:
         """:meth:`done` from the norms of the step, ‖new − old‖, and of the iterate, ‖new‖
-        (for kernels that compute them in the same pass)."""
+        (for kernels that compute them in the same pass).
+
+        ``rate``, for γ = 1 only, is a contraction rate ρ < 1 known otherwise (Newton's
+        method has it from its factorisation), used instead of the estimate from the steps.
+        """
         scale = max(1.0, size)
         self._deltas = [*self._deltas[-3:], delta]
         if delta == 0:
             return self._set(True)
-        rho = self._rate()
+        rho = rate if rate is not None and self.discount == 1 and rate < 1 else self._rate()
         if rho is not None and rho / (1 - rho) * delta <= self.tol * scale:
             return self._set(True)
         # At the values' resolution the steps are rounding noise: they cannot shrink further.
         self._stalled = self._stalled + 1 if delta <= 8 * self.eps * scale else 0
-        if self._stalled < 50:
+        if self._stalled < self.patience:
             return False
         reached = (
             "" if rho is None else f" (a relative error near {rho / (1 - rho) * delta / scale:.1e})"

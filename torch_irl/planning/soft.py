@@ -17,10 +17,18 @@ Its gradient is the occupancy measure: ∂(p₀·V)/∂r(s, a) = Σ_t γ^t P(s_t
 
 ``gradient="unrolled"`` differentiates the iterations with plain autograd instead (memory
 grows with the number of sweeps); it is kept as a cross-check.
+
+An infinite horizon is solved by sweeps (with Anderson acceleration) or by Newton's method
+(``torch_irl.planning.newton``, soft policy iteration; its factorisation then serves the
+adjoint solve too); ``solver="auto"`` picks by S and γ (:func:`choose_solver`). Under
+``create_graph=True`` the implicit backward pass is itself differentiable (a dense solve in
+torch ops, up to ``NEWTON_DENSE_MAX_STATES`` states), so that second derivatives with respect
+to the reward are exact.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Any, Literal
 
@@ -39,11 +47,70 @@ from torch_irl.planning.bellman import (
     q_backup,
     soft_values,
 )
+from torch_irl.planning.newton import (
+    NEWTON_DENSE_MAX_STATES,
+    PolicySystem,
+    check_solver_options,
+    differentiable_adjoint,
+    newton_adjoint,
+    policy64,
+    soft_newton,
+)
 from torch_irl.planning.visitation import discounted_occupancy, finite_occupancy
 
-__all__ = ["SoftValueIteration", "soft_value_iteration"]
+__all__ = [
+    "NEWTON_MIN_DISCOUNT",
+    "NEWTON_SPARSE_MIN_DISCOUNT",
+    "SoftValueIteration",
+    "choose_solver",
+    "soft_value_iteration",
+]
 
 Gradient = Literal["implicit", "unrolled"]
+Solver = Literal["auto", "sweeps", "newton"]
+
+#: ``solver="auto"`` uses Newton's method from this discount on, up to
+#: ``NEWTON_DENSE_MAX_STATES`` states (a dense LU) ...
+NEWTON_MIN_DISCOUNT = 0.99
+#: ... and above that from this discount on, for tables whose successors lie near their
+#: states (``local_table``: a sparse LU with little fill); sweeps otherwise.
+NEWTON_SPARSE_MIN_DISCOUNT = 0.999
+
+
+def local_table(mdp: TabularMDP) -> bool:
+    """Whether the successors of sampled states lie within √S states of them in index
+    order (a grid's rows, a chain): a sparse LU of I − γP_π then fills in little, where a
+    table of successors spread over all states (a random MDP) fills it in to dense."""
+    n = mdp.n_states
+    rows = torch.arange(0, n, max(1, n // 4096), device=mdp.device)
+    live = mdp.prob[rows] > 0
+    far = (mdp.next_state[rows] - rows[:, None, None]).abs() > math.isqrt(n) + 1
+    return not bool(((far & live).sum() * 100) > live.sum())
+
+
+def choose_solver(mdp: TabularMDP, solver: Solver = "auto") -> Literal["sweeps", "newton"]:
+    """The solver that ``soft_value_iteration(..., solver=solver)`` runs on this MDP.
+
+    ``"auto"`` is Newton's method for a discount γ ≥ ``NEWTON_MIN_DISCOUNT`` (0.99) up to
+    ``NEWTON_DENSE_MAX_STATES`` (2048) states, and for γ ≥ ``NEWTON_SPARSE_MIN_DISCOUNT``
+    (0.999) above that when the table is local (:func:`local_table`); the sweeps (Anderson
+    acceleration) otherwise, and always for a finite horizon (backward induction) and for
+    γ = 1, whose rate of convergence is the policy's, not γ's
+    (docs/concepts/planning.md#choosing-a-solver).
+
+    Raises:
+        ValueError: an unknown ``solver``.
+    """
+    if solver not in ("auto", "sweeps", "newton"):
+        raise ValueError(f"solver must be 'auto', 'sweeps' or 'newton', got {solver!r}")
+    if solver != "auto":
+        return solver
+    if mdp.horizon is not None or mdp.discount == 1:
+        return "sweeps"
+    if mdp.n_states <= NEWTON_DENSE_MAX_STATES:
+        return "newton" if mdp.discount >= NEWTON_MIN_DISCOUNT else "sweeps"
+    sparse_ok = mdp.discount >= NEWTON_SPARSE_MIN_DISCOUNT and local_table(mdp)
+    return "newton" if sparse_ok else "sweeps"
 
 
 def _iterate(
@@ -97,8 +164,8 @@ def _action_cotangent(mdp: TabularMDP, grad_q: torch.Tensor) -> torch.Tensor:
 
 
 class _SoftFixedPoint(torch.autograd.Function):
-    """(V, Q, log π) at the soft Bellman fixed point, with the implicit (adjoint) backward
-    pass."""
+    """(V, Q, log π) at the soft Bellman fixed point, found by sweeps or Newton's method, with
+    the implicit (adjoint) backward pass."""
 
     @staticmethod
     def forward(
@@ -111,28 +178,76 @@ class _SoftFixedPoint(torch.autograd.Function):
         values: torch.Tensor,
         info: dict[str, Any],
         accelerate: bool,
+        solver: str,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        v, q, log_pi, n, converged = _iterate(
-            mdp, reward, temperature, tol, max_iters, values, accelerate
-        )
-        info.update(n_iters=n, converged=converged)
+        ctx.system = None  # the factorisation for the adjoint (Newton's method)
+        done: tuple[Tensor, Tensor, Tensor | None, int, bool] | None = None
+        spent = 0  # backups of a Newton solve that gave up
+        if solver == "newton":
+            sol = soft_newton(
+                mdp, reward, temperature=temperature, tol=tol, max_iters=max_iters, values=values
+            )
+            info.update(newton_steps=sol.newton_steps)
+            if not sol.failed:
+                done = sol.values, sol.q_values, sol.log_policy, sol.n_iters, sol.converged
+                ctx.system, ctx.dense = sol.system, sol.dense
+            else:
+                warnings.warn(
+                    f"soft value iteration: Newton's method gave up after {sol.newton_steps} "
+                    "steps (a policy that does not terminate, or no convergence); going on "
+                    "with the sweeps",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+                solver, spent = "sweeps", sol.n_iters
+        if done is None:
+            v, q, log_pi, n, converged = _iterate(
+                mdp, reward, temperature, tol, max_iters, values, accelerate
+            )
+            done = v, q, log_pi, spent + n, converged
+        v, q, log_pi, n, converged = done
+        info.update(n_iters=n, converged=converged, solver=solver)
         ctx.mdp, ctx.temperature, ctx.tol, ctx.max_iters = mdp, temperature, tol, max_iters
-        ctx.info, ctx.accelerate = info, accelerate
+        ctx.info, ctx.accelerate, ctx.solver = info, accelerate, solver
         if log_pi is None:
             log_pi = kernels.log_softmax(q, temperature)
-        ctx.save_for_backward(log_pi)
+        ctx.save_for_backward(log_pi)  # an output: a differentiable backward reads it
         ctx.set_materialize_grads(False)
         return v, q, log_pi
 
     @staticmethod
-    @once_differentiable
     def backward(
         ctx: Any, grad_v: Tensor | None, grad_q: Tensor | None, grad_log_pi: Tensor | None
     ) -> tuple[Any, ...]:
-        (log_pi,) = ctx.saved_tensors
         mdp: TabularMDP = ctx.mdp
-        grad_v, grad_q = _cotangents(mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi)
-        pi = torch.where(mdp.decides, log_pi.exp(), torch.zeros_like(log_pi))
+        if torch.is_grad_enabled() and mdp.n_states <= NEWTON_DENSE_MAX_STATES:
+            # create_graph=True: the backward pass in differentiable torch ops, reading the
+            # saved log π, an output of this Function, so that differentiating it goes back
+            # through the fixed point again (exact second derivatives).
+            (log_pi,) = ctx.saved_tensors
+            grad_r = differentiable_adjoint(
+                mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi
+            )
+            return grad_r, *(None,) * 8
+        return _fixed_point_backward(ctx, grad_v, grad_q, grad_log_pi)
+
+
+@once_differentiable
+def _fixed_point_backward(
+    ctx: Any, grad_v: Tensor | None, grad_q: Tensor | None, grad_log_pi: Tensor | None
+) -> tuple[Any, ...]:
+    """The implicit backward pass: r̄ = Q̄ + π·u with u = b + γ P_πᵀ u, solved with Newton's
+    factorisation or by the sweeps of ``discounted_occupancy``."""
+    (log_pi,) = ctx.saved_tensors
+    mdp: TabularMDP = ctx.mdp
+    grad_v, grad_q = _cotangents(mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi)
+    pi = torch.where(mdp.decides, log_pi.exp(), torch.zeros_like(log_pi))
+    if ctx.solver == "newton":
+        if ctx.system is None:  # (kept for a second backward pass through the same graph)
+            ctx.system = PolicySystem(mdp, policy64(mdp, log_pi), dense=ctx.dense)
+        u = newton_adjoint(mdp, ctx.system, grad_v, grad_q)
+        ctx.info.update(adjoint=u, adjoint_iters=1)
+    else:
         # info["warm_adjoint"] is a warm start for the adjoint solve (SoftValueIteration's);
         # the solution goes to info["adjoint"], so that a second backward pass through the
         # same graph starts from the same point and gives the same result.
@@ -153,8 +268,8 @@ class _SoftFixedPoint(torch.autograd.Function):
                 RuntimeWarning,
                 stacklevel=2,
             )
-        grad_r = pi * u[:, None] if grad_q is None else grad_q + pi * u[:, None]
-        return grad_r, None, None, None, None, None, None, None
+    grad_r = pi * u[:, None] if grad_q is None else grad_q + pi * u[:, None]
+    return grad_r, *(None,) * 8
 
 
 class _SoftBackwardInduction(torch.autograd.Function):
@@ -206,6 +321,27 @@ def _cotangents(
     return grad_v, None if grad_q is None else _action_cotangent(mdp, grad_q)
 
 
+def check_options(
+    mdp: TabularMDP, *, temperature: float, tol: float | None, max_iters: int, gradient: str
+) -> tuple[float, float]:
+    """(τ, tol) checked, tol's default filled in, for :func:`soft_value_iteration` and
+    :class:`SoftValueIteration`.
+
+    Raises:
+        TypeError, ValueError: a temperature, tol or max_iters that is not a positive finite
+            number (max_iters an int ≥ 1), or an unknown gradient; the message names it.
+    """
+    if isinstance(temperature, bool) or not isinstance(temperature, int | float):
+        raise TypeError(f"temperature must be a float, got {type(temperature).__name__}")
+    if not temperature > 0 or temperature == float("inf"):
+        raise ValueError(f"temperature must be positive and finite, got {temperature}")
+    if gradient not in ("implicit", "unrolled"):
+        raise ValueError(f"gradient must be 'implicit' or 'unrolled', got {gradient!r}")
+    tol = default_tol(mdp.dtype) if tol is None else tol
+    check_solver_options(tol, max_iters)
+    return float(temperature), float(tol)
+
+
 def soft_value_iteration(
     mdp: TabularMDP,
     reward: torch.Tensor,
@@ -216,22 +352,25 @@ def soft_value_iteration(
     values: torch.Tensor | None = None,
     gradient: Gradient = "implicit",
     accelerate: bool = True,
+    solver: Solver = "auto",
     info: dict[str, Any] | None = None,
 ) -> PlanningResult:
     """Soft (maximum causal entropy) values and the Boltzmann policy, differentiable in r.
 
-    An infinite horizon sweeps soft backups from ``values`` (default 0) until
-    max|ΔV| ≤ tol·max(1, max|V|); a finite horizon H runs H steps of backward induction and
-    returns time-indexed (H, ...) tensors. Backups are in log space (logsumexp), finite for
-    rewards up to ±1e4 and temperatures down to 1e-3.
+    An infinite horizon solves V = T(V) from ``values`` (default 0) by sweeps of soft
+    backups or by Newton's method (``solver``) until the error bound
+    γ/(1 − γ)·max|T(V) − V| ≤ tol·max(1, max|V|) holds on a plain backup; a finite horizon H
+    runs H steps of backward induction and returns time-indexed (H, ...) tensors. Backups are
+    in log space (logsumexp), finite for rewards up to ±1e4 and temperatures down to 1e-3.
 
     Args:
         mdp: the MDP.
         reward: (S,) or (S, A) reward; gradients flow back to it.
         temperature: τ > 0; as τ → 0 the values approach the hard optimum.
-        tol: stopping tolerance (default 1e-10 in float64, 1e-5 in float32); also used by
-            the adjoint solve of the backward pass.
-        max_iters: most sweeps (forward, and adjoint in the backward pass).
+        tol: stopping tolerance, > 0 (default 1e-10 in float64, 1e-5 in float32); also used
+            by the adjoint solve of the backward pass.
+        max_iters: most sweeps, ≥ 1 (forward, and adjoint in the backward pass); for Newton's
+            method, most backups (one per Newton step).
         values: optional (S,) warm start (detached), e.g. the previous step's values.
         gradient: ``"implicit"`` (custom backward pass, constant memory) or ``"unrolled"``
             (autograd through every sweep).
@@ -239,26 +378,37 @@ def soft_value_iteration(
             and adjoint solves; ``torch_irl.planning.anderson``): the same stopping rule on
             the plain step, in a fraction of the sweeps. Plain sweeps for γ = 1 and for
             ``gradient="unrolled"``.
-        info: optional dict for the implicit backward pass of an infinite horizon: an (S,)
-            tensor under ``"warm_adjoint"`` starts the adjoint solve from it (a warm start;
-            the solution is the same), and the backward pass stores its solution under
-            ``"adjoint"`` and its number of sweeps under ``"adjoint_iters"``.
+        solver: infinite horizon only: ``"sweeps"`` (plain or accelerated sweeps),
+            ``"newton"`` (Newton's method, ``torch_irl.planning.newton``: a few exact solves
+            of (I − γP_π)v = r_π + τH(π), whose factorisation the backward pass reuses), or
+            ``"auto"`` (:func:`choose_solver`: Newton for γ ≥ 0.99 up to 2048 states, and
+            for γ ≥ 0.999 on larger local tables; the sweeps otherwise, for γ = 1 and for
+            ``gradient="unrolled"``).
+        info: optional dict for an infinite horizon: the forward pass stores its backups
+            under ``"n_iters"``, the solver run under ``"solver"`` and, for Newton's method,
+            its steps under ``"newton_steps"``; an (S,) tensor under ``"warm_adjoint"`` starts
+            the sweeps' adjoint solve from it (a warm start; the solution is the same), and
+            the backward pass stores its solution under ``"adjoint"`` and its number of
+            sweeps under ``"adjoint_iters"`` (1 for Newton's one solve).
 
     Returns:
         A :class:`PlanningResult` with ``values``, ``q_values``, ``log_policy``, ``policy``.
+        The outputs are twice differentiable (``create_graph=True``) up to 2048 states.
 
     Raises:
-        TypeError, ValueError: invalid reward, temperature, warm start or option.
+        TypeError, ValueError: invalid reward, temperature, tol, max_iters, warm start or
+            option.
     """
     r = mdp.check_reward(reward)
-    if isinstance(temperature, bool) or not isinstance(temperature, int | float):
-        raise TypeError(f"temperature must be a float, got {type(temperature).__name__}")
-    if not temperature > 0 or temperature == float("inf"):
-        raise ValueError(f"temperature must be positive and finite, got {temperature}")
-    if gradient not in ("implicit", "unrolled"):
-        raise ValueError(f"gradient must be 'implicit' or 'unrolled', got {gradient!r}")
-    temperature = float(temperature)
-    tol = default_tol(mdp.dtype) if tol is None else tol
+    temperature, tol = check_options(
+        mdp, temperature=temperature, tol=tol, max_iters=max_iters, gradient=gradient
+    )
+    if gradient == "unrolled" and solver == "newton":
+        raise ValueError(
+            "gradient='unrolled' differentiates the sweeps; solver='newton' needs "
+            "gradient='implicit'"
+        )
+    chosen = choose_solver(mdp, solver) if gradient == "implicit" else "sweeps"
 
     if mdp.horizon is not None:
         if gradient == "implicit":
@@ -274,7 +424,7 @@ def soft_value_iteration(
             if info.get("warm_adjoint") is not None:
                 info["warm_adjoint"] = initial_values(mdp, info["warm_adjoint"])
             v, q, log_policy = _SoftFixedPoint.apply(
-                r, mdp, temperature, tol, max_iters, init, info, accelerate
+                r, mdp, temperature, tol, max_iters, init, info, accelerate, chosen
             )
             n, converged = info["n_iters"], info["converged"]
         else:
@@ -296,8 +446,12 @@ class SoftValueIteration(nn.Module):
 
     Args:
         mdp: the MDP.
-        temperature, tol, max_iters, gradient, accelerate: as :func:`soft_value_iteration`.
+        temperature, tol, max_iters, gradient, accelerate, solver: as
+            :func:`soft_value_iteration`.
         warm_start: start each call from the last call's values.
+
+    Raises:
+        TypeError, ValueError: as :func:`soft_value_iteration`, for the options.
 
     Attributes:
         warm_values: the (S,) values the next call starts from (None: zeros); part of a
@@ -318,8 +472,12 @@ class SoftValueIteration(nn.Module):
         gradient: Gradient = "implicit",
         warm_start: bool = True,
         accelerate: bool = True,
+        solver: Solver = "auto",
     ) -> None:
         super().__init__()
+        check_options(mdp, temperature=temperature, tol=tol, max_iters=max_iters, gradient=gradient)
+        choose_solver(mdp, solver)  # (validates the name)
+        self.solver: Solver = solver
         self.mdp = mdp
         self.temperature = temperature
         self.tol = tol
@@ -366,6 +524,7 @@ class SoftValueIteration(nn.Module):
             values=self.warm_values if self.warm_start else None,
             gradient=self.gradient,
             accelerate=self.accelerate,
+            solver=self.solver,
             info=info,
         )
         if warm:
@@ -382,4 +541,7 @@ class SoftValueIteration(nn.Module):
         return self
 
     def extra_repr(self) -> str:
-        return f"{self.mdp!r}, temperature={self.temperature}, gradient={self.gradient!r}"
+        return (
+            f"{self.mdp!r}, temperature={self.temperature}, gradient={self.gradient!r}, "
+            f"solver={self.solver!r}"
+        )

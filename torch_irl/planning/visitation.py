@@ -22,11 +22,22 @@ from torch_irl.mdp import TabularMDP
 from torch_irl.planning.anderson import fixed_point
 from torch_irl.planning.bellman import Stopping, default_tol, policy_matrix, use_exact
 
-__all__ = ["discounted_occupancy", "finite_occupancy", "state_visitation"]
+__all__ = ["discounted_occupancy", "finite_occupancy", "occupancy_source", "state_visitation"]
 
 
 def _live(mdp: TabularMDP, x: torch.Tensor) -> torch.Tensor:
     return torch.where(mdp.terminal, torch.zeros_like(x), x)
+
+
+def occupancy_source(
+    mdp: TabularMDP, state_source: torch.Tensor, action_source: torch.Tensor | None = None
+) -> torch.Tensor:
+    """b = state_source + γ Pᵀ action_source, 0 on terminal states: the source of the
+    occupancy (and adjoint) equation u = b + γ P_πᵀ u, whatever solves it."""
+    b = state_source
+    if action_source is not None:
+        b = b + mdp.discount * mdp.push(action_source)
+    return _live(mdp, b)
 
 
 def discounted_occupancy(
@@ -60,10 +71,7 @@ def discounted_occupancy(
     Returns:
         (u (S,), sweeps, converged); the state-action occupancy is π·u (+ action_source).
     """
-    b = state_source
-    if action_source is not None:
-        b = b + mdp.discount * mdp.push(action_source)
-    b = _live(mdp, b)
+    b = occupancy_source(mdp, state_source, action_source)
     u = b if initial is None else _live(mdp, initial.to(b.dtype))
     operator = OccupancyOperator(mdp, policy)
     rule = Stopping(mdp, tol, norm="l1", what="the occupancy solve")

@@ -1,0 +1,411 @@
+"""Newton's method for the soft Bellman equation: soft policy iteration.
+
+The soft Bellman operator T(V)(s) = τ log Σ_a exp(Q(s, a)/τ), Q = r + γ P V, is smooth and
+convex in V, with derivative γ P_π at V (π = softmax(Q/τ), the Boltzmann policy of V).
+Newton's method (Newton-Kantorovich) on V = T(V),
+
+    V ← V + (I − γ P_π)⁻¹ (T(V) − V),
+
+is soft policy iteration: T(V) = r_π + τ H(π) + γ P_π V (r_π = Σ_a π r, H(π) = −Σ_a π log π),
+so the new V solves (I − γ P_π) V = r_π + τ H(π) exactly: it is the soft value of π.
+Policy iteration is Newton's method (Puterman & Brumelle 1979); Rust (1987, 2000) solves the
+fixed point of his bus-engine model (dynamic discrete choice, NFXP) by contraction sweeps
+followed by Newton-Kantorovich steps. For γ < 1 each iterate after the first is the soft value
+of a policy, which the next policy improves on, so the values increase monotonically to the
+fixed point from any start and converge quadratically near it: 5-15 steps whatever γ, where
+sweeps need about log(1/tol)/(1 − γ).
+
+**Stopping.** Every iterate V_k is checked as the sweeps are (``Stopping``): T(V_k) is a
+plain backup, and the solver stops when γ/(1 − γ)·‖T(V_k) − V_k‖ ≤ tol·max(1, ‖T(V_k)‖),
+returning T(V_k) with its Q and policy, so that ``tol`` is the accuracy of the result
+whichever solver ran. For γ = 1 (a shortest path) ρ/(1 − ρ) is max_s N(s) − 1, with
+N = (I − P_π)⁻¹ 1 the expected number of decisions until termination under π, from the same
+factorisation: to first order T(V) − V* = −((I − P_π)⁻¹ − I)(T(V) − V), whose max norm is
+at most (max N − 1)·‖T(V) − V‖ (an estimate, as the sweeps' estimated rate is). At the
+dtype's resolution the rule may be out of reach (float32 at high γ): after
+``NEWTON_PATIENCE`` steps there it stops with ``converged`` False and the sweeps' warning.
+
+**Linear algebra.** The systems are solved directly, on the CPU and in float64 whatever the
+MDP's dtype: a dense LU (LAPACK getrf/getrs) up to ``NEWTON_DENSE_MAX_STATES`` states, a
+sparse LU (SuperLU, ``scipy.sparse.linalg.splu``, minimum-degree ordering of AᵀA + A,
+diagonal pivots: I − γ P_π is diagonally dominant) above. The factorisation at the returned
+policy serves the implicit backward pass: the adjoint (I − γ P_πᵀ) u = b is one solve with it
+(:meth:`PolicySystem.solve_adjoint`). :func:`differentiable_adjoint` is the same backward
+pass written with differentiable torch ops and a dense solve, for second derivatives.
+
+A shortest path whose soft policy cannot be factorised (a state that never terminates), or a
+solve that has not converged in ``NEWTON_MAX_STEPS`` Newton steps, reports ``failed``; the
+caller then runs the sweeps (``torch_irl.planning.soft``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import scipy.sparse as sparse
+import scipy.sparse.linalg as sparse_linalg
+import torch
+from scipy.linalg import lapack
+
+from torch_irl import kernels
+from torch_irl.mdp import TabularMDP
+from torch_irl.planning.bellman import Stopping, policy_matrix, q_backup, soft_values
+from torch_irl.planning.visitation import occupancy_source
+
+__all__ = [
+    "NEWTON_DENSE_MAX_STATES",
+    "NEWTON_MAX_STEPS",
+    "NEWTON_PATIENCE",
+    "NEWTON_SWEEPS",
+    "NewtonSolution",
+    "PolicySystem",
+    "check_solver_options",
+    "differentiable_adjoint",
+    "newton_adjoint",
+    "policy64",
+    "soft_newton",
+]
+
+#: Largest S whose systems are factorised densely; sparse LU above.
+NEWTON_DENSE_MAX_STATES = 2048
+#: Newton steps after which the solve gives up (it needs 5-15 where it converges).
+NEWTON_MAX_STEPS = 100
+#: Newton steps at the dtype's resolution before the rule is declared out of reach.
+NEWTON_PATIENCE = 3
+#: Plain contraction sweeps before the first Newton step.
+NEWTON_SWEEPS = 0
+
+Linear = Literal["auto", "dense", "sparse"]
+
+
+# ------------------------------------------------------------------ the linear systems
+@dataclass(frozen=True)
+class _Pattern:
+    """Where the entries of P_π go, for one MDP (cached on it): each (s, a, k) entry of the
+    table adds π(a|s)·P(k|s, a) to the slot ``slot[s, a, k]`` of A = I − γ P_π, stored
+    densely (row-major S²) or as CSC (``indptr``, ``indices``, with the diagonal in ``diag``);
+    entries into terminal states, and padding, go to a last slot that is dropped."""
+
+    slot: np.ndarray  # (S·A·K,) int64
+    n_slots: int
+    dense: bool
+    indptr: np.ndarray  # CSC (sparse only)
+    indices: np.ndarray
+    diag: np.ndarray  # (S,) slots of the diagonal
+
+
+def _pattern(mdp: TabularMDP, dense: bool) -> _Pattern:
+    key = "_newton_dense" if dense else "_newton_sparse"
+    cached: _Pattern | None = getattr(mdp, key, None)
+    if cached is not None:
+        return cached
+    n, n_actions, n_succ = mdp.next_state.shape
+    rows = np.repeat(np.arange(n, dtype=np.int64), n_actions * n_succ)
+    cols = mdp.next_state.cpu().numpy().reshape(-1).astype(np.int64)
+    terminal = mdp.terminal.cpu().numpy()
+    drop = terminal[cols] | (mdp.prob.cpu().numpy().reshape(-1) == 0)
+    diag_keys = np.arange(n, dtype=np.int64)
+    if dense:
+        slot = np.where(drop, n * n, rows * n + cols)
+        empty = np.zeros(0, np.int64)
+        pattern = _Pattern(slot, n * n + 1, True, empty, empty, diag_keys * (n + 1))
+    else:
+        # Column-major keys of the entries and of the diagonal; their sorted union is CSC.
+        keys = cols * n + rows
+        unique, inverse = np.unique(
+            np.concatenate([keys[~drop], diag_keys * (n + 1)]), return_inverse=True
+        )
+        slot = np.full(len(keys), len(unique), dtype=np.int64)
+        slot[~drop] = inverse[: int((~drop).sum())]
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(unique // n, minlength=n), out=indptr[1:])
+        pattern = _Pattern(
+            slot,
+            len(unique) + 1,
+            False,
+            indptr,
+            (unique % n).astype(np.int32),
+            inverse[int((~drop).sum()) :],
+        )
+    object.__setattr__(mdp, key, pattern)
+    return pattern
+
+
+class PolicySystem:
+    """A factorisation of A = I − γ P_π for one policy π, on the CPU in float64.
+
+    Rows and columns of terminal states are those of the identity (nothing is decided
+    there, and mass that reaches them leaves), so a source that is 0 on terminal states has
+    a solution that is 0 there.
+
+    Args:
+        mdp: the MDP.
+        policy: (S, A) float64 NumPy policy, 0 on disallowed actions and terminal states.
+        dense: a dense LU (LAPACK) rather than a sparse one (SuperLU).
+
+    Raises:
+        ValueError: A is singular (a shortest-path policy that does not terminate from
+            some state).
+    """
+
+    def __init__(self, mdp: TabularMDP, policy: np.ndarray, *, dense: bool) -> None:
+        pattern = _pattern(mdp, dense)
+        n = mdp.n_states
+        prob = _cpu64(mdp.prob).reshape(-1)
+        weight = (policy[:, :, None] * prob.reshape((*policy.shape, -1))).reshape(-1)
+        counts = np.bincount(pattern.slot, weight, minlength=pattern.n_slots)
+        entries: np.ndarray = -mdp.discount * counts[:-1]
+        entries[pattern.diag] += 1.0
+        self.dense = dense
+        self.n_states = n
+        self._lu: Any
+        if dense:
+            lu, pivots, info = lapack.dgetrf(entries.reshape(n, n), overwrite_a=True)
+            if info != 0 or not np.isfinite(lu).all():
+                raise ValueError("I − γP_π is singular: the policy does not terminate")
+            self._lu = (lu, pivots)
+        else:
+            matrix = sparse.csc_matrix((entries, pattern.indices, pattern.indptr), shape=(n, n))
+            try:
+                self._lu = sparse_linalg.splu(
+                    matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0
+                )
+            except RuntimeError as err:  # "Factor is exactly singular"
+                raise ValueError("I − γP_π is singular: the policy does not terminate") from err
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """x with (I − γ P_π) x = b, for an (S,) float64 b."""
+        return self._solve(b, transpose=False)
+
+    def solve_adjoint(self, b: np.ndarray) -> np.ndarray:
+        """x with (I − γ P_π)ᵀ x = b, for an (S,) float64 b (the adjoint, or visitation)."""
+        return self._solve(b, transpose=True)
+
+    def _solve(self, b: np.ndarray, *, transpose: bool) -> np.ndarray:
+        if self.dense:
+            lu, pivots = self._lu
+            x, _ = lapack.dgetrs(lu, pivots, b, trans=1 if transpose else 0)
+            return np.asarray(x)
+        return np.asarray(self._lu.solve(b, trans="T" if transpose else "N"))
+
+
+def _cpu64(t: torch.Tensor) -> np.ndarray:
+    """A float64 NumPy view (or copy) of a tensor."""
+    return t.detach().to(device="cpu", dtype=torch.float64).numpy()
+
+
+def _use_dense(mdp: TabularMDP, linear: Linear) -> bool:
+    if linear not in ("auto", "dense", "sparse"):
+        raise ValueError(f"linear must be 'auto', 'dense' or 'sparse', got {linear!r}")
+    return linear == "dense" or (linear == "auto" and mdp.n_states <= NEWTON_DENSE_MAX_STATES)
+
+
+def policy64(mdp: TabularMDP, log_pi: torch.Tensor) -> np.ndarray:
+    """π as float64 NumPy, 0 on disallowed actions and terminal states."""
+    pi = np.exp(_cpu64(log_pi))
+    if mdp.has_terminal or mdp.has_disallowed:
+        pi = np.where(mdp.decides.cpu().numpy(), pi, 0.0)
+    return pi
+
+
+# ------------------------------------------------------------------------- the solver
+@dataclass(frozen=True)
+class NewtonSolution:
+    """What :func:`soft_newton` returns.
+
+    Attributes:
+        values: (S,) V = T(V_k), the backup of the last iterate.
+        q_values: (S, A) Q of the last iterate (−inf on disallowed actions).
+        log_policy: (S, A) log π = (Q − V)/τ.
+        n_iters: backups performed: the sweeps and one per Newton iterate.
+        newton_steps: linear solves (Newton steps) performed.
+        converged: whether the stopping rule was met.
+        failed: Newton's method gave up (a singular system, a non-finite step, or
+            ``NEWTON_MAX_STEPS`` steps); the caller should fall back to the sweeps.
+        system: the factorisation at the returned policy where one was made (always for
+            γ = 1), else None.
+        dense: whether the systems were factorised densely.
+    """
+
+    values: torch.Tensor
+    q_values: torch.Tensor
+    log_policy: torch.Tensor
+    n_iters: int
+    newton_steps: int
+    converged: bool
+    failed: bool
+    system: PolicySystem | None
+    dense: bool
+
+
+def _backup(
+    mdp: TabularMDP, reward: torch.Tensor, values: torch.Tensor, temperature: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(T(V), Q, log π) from V, by the fused kernel where it applies."""
+    fused = kernels.soft_backup(mdp, reward, values, temperature)
+    if fused is not None:
+        return fused
+    q = q_backup(mdp, reward, values)
+    return soft_values(mdp, q, temperature), q, kernels.log_softmax(q, temperature)
+
+
+def soft_newton(
+    mdp: TabularMDP,
+    reward: torch.Tensor,
+    *,
+    temperature: float,
+    tol: float,
+    max_iters: int,
+    values: torch.Tensor,
+    sweeps: int = NEWTON_SWEEPS,
+    linear: Linear = "auto",
+) -> NewtonSolution:
+    """Solve V = T(V) by ``sweeps`` plain sweeps, then Newton steps (soft policy iteration).
+
+    Args:
+        mdp: an infinite-horizon MDP (γ < 1, or γ = 1 with terminal states).
+        reward: (S, A) reward (detached here).
+        temperature: τ > 0.
+        tol: the stopping rule's relative accuracy (``Stopping``), > 0.
+        max_iters: most backups (sweeps and Newton iterates together), ≥ 1.
+        values: (S,) first iterate (0 on terminal states).
+        sweeps: plain contraction sweeps before the first Newton step.
+        linear: ``"dense"`` or ``"sparse"`` LU, or ``"auto"`` (dense up to
+            ``NEWTON_DENSE_MAX_STATES`` states).
+
+    Returns:
+        A :class:`NewtonSolution`.
+
+    Raises:
+        ValueError: a finite horizon, a non-positive or non-finite ``tol``, ``max_iters``
+            or ``sweeps`` out of range, an unknown ``linear``.
+    """
+    if mdp.horizon is not None:
+        raise ValueError("Newton's method solves infinite-horizon problems (horizon None)")
+    check_solver_options(tol, max_iters)
+    if isinstance(sweeps, bool) or not isinstance(sweeps, int) or sweeps < 0:
+        raise ValueError(f"sweeps must be an int >= 0, got {sweeps!r}")
+    dense = _use_dense(mdp, linear)
+    reward = reward.detach().contiguous()
+    rule = Stopping(mdp, tol, what="soft value iteration (Newton)", patience=NEWTON_PATIENCE)
+    v = values
+    n = min(sweeps, max_iters - 1)  # (the last backup is a check)
+    for _ in range(n):
+        v, _, _ = kernels.soft_sweep(mdp, reward, v, temperature)
+    steps = 0
+    failed = False
+    live = ~mdp.terminal.cpu().numpy()
+    while True:
+        n += 1
+        image, q, log_pi = _backup(mdp, reward, v, temperature)
+        step = image - v
+        delta, size = float(step.abs().max()), float(image.abs().max())
+        system: PolicySystem | None = None
+        rate = None
+        if mdp.discount == 1:  # the rate comes from the factorisation
+            try:
+                system = PolicySystem(mdp, policy64(mdp, log_pi), dense=dense)
+            except ValueError:
+                failed = True
+                break
+            rate = 1 - 1 / max(1.0, float(system.solve(live.astype(np.float64)).max()))
+        if rule.observe(delta, size, rate=rate) or n >= max_iters:
+            break
+        if steps == NEWTON_MAX_STEPS:
+            failed = True
+            break
+        if system is None:
+            system = PolicySystem(mdp, policy64(mdp, log_pi), dense=dense)
+        correction = system.solve(_cpu64(step))
+        steps += 1
+        if not np.isfinite(correction).all():
+            failed = True
+            break
+        v = v + torch.from_numpy(correction).to(device=v.device, dtype=v.dtype)
+    converged = rule.converged and not failed
+    return NewtonSolution(image, q, log_pi, n, steps, converged, failed, system, dense)
+
+
+def check_solver_options(tol: float, max_iters: int) -> None:
+    """Refuse a tolerance that is not a positive finite number and ``max_iters`` < 1.
+
+    Raises:
+        TypeError: ``tol`` is not a number or ``max_iters`` not an int.
+        ValueError: ``tol`` ≤ 0 or not finite; ``max_iters`` < 1.
+    """
+    if isinstance(tol, bool) or not isinstance(tol, int | float):
+        raise TypeError(f"tol must be a float, got {type(tol).__name__}")
+    if not (tol > 0 and np.isfinite(tol)):
+        raise ValueError(f"tol must be positive and finite, got {tol}")
+    if isinstance(max_iters, bool) or not isinstance(max_iters, int):
+        raise TypeError(f"max_iters must be an int, got {type(max_iters).__name__}")
+    if max_iters < 1:
+        raise ValueError(f"max_iters must be >= 1, got {max_iters}")
+
+
+# ------------------------------------------------------------------- the backward pass
+def newton_adjoint(
+    mdp: TabularMDP,
+    system: PolicySystem,
+    state_source: torch.Tensor,
+    action_source: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Solve u = b + γ P_πᵀ u, b = state_source + γ Pᵀ action_source, with a factorisation:
+    what ``discounted_occupancy`` computes by iteration, in one solve.
+
+    Args:
+        mdp: the MDP.
+        system: the factorisation of I − γ P_π for the policy.
+        state_source: (S,) mass injected at the states.
+        action_source: optional (S, A) mass injected at the state-action pairs.
+
+    Returns:
+        (S,) u in the sources' dtype and device, 0 on terminal states.
+    """
+    b = occupancy_source(mdp, state_source, action_source)
+    u = system.solve_adjoint(_cpu64(b))
+    return torch.from_numpy(u).to(device=b.device, dtype=b.dtype)
+
+
+def differentiable_adjoint(
+    mdp: TabularMDP,
+    log_pi: torch.Tensor,
+    temperature: float,
+    grad_v: torch.Tensor | None,
+    grad_q: torch.Tensor | None,
+    grad_log_pi: torch.Tensor | None,
+) -> torch.Tensor:
+    """The reward's cotangent at the fixed point, r̄ = Q̄ + π·u with
+    (I − γ P_πᵀ) u = V̄ + γ Pᵀ Q̄, written with differentiable torch ops (a dense solve), so
+    that autograd can differentiate the backward pass itself (``create_graph=True``).
+
+    ``log_pi`` is the fixed point's own output: differentiating through it goes back
+    through the planner, which is what makes the second derivative exact.
+
+    Args:
+        mdp: the MDP.
+        log_pi: (S, A) log π at the fixed point (−inf on disallowed actions).
+        temperature: τ.
+        grad_v, grad_q, grad_log_pi: the cotangents of V, Q and log π (None: zero).
+
+    Returns:
+        (S, A) the cotangent of the reward.
+    """
+    decides = mdp.decides
+    zeros = torch.zeros_like(log_pi)
+    pi_all = torch.where(torch.isfinite(log_pi), log_pi, zeros).exp()
+    pi_all = torch.where(torch.isfinite(log_pi), pi_all, zeros)
+    q_bar = zeros if grad_q is None else grad_q
+    if grad_log_pi is not None:
+        g = torch.where(torch.isfinite(log_pi), grad_log_pi, zeros)
+        q_bar = q_bar + (g - pi_all * g.sum(-1, keepdim=True)) / temperature
+    q_bar = torch.where(decides, q_bar, zeros)
+    pi = torch.where(decides, pi_all, zeros)
+    v_bar = zeros[:, 0] if grad_v is None else grad_v
+    b = occupancy_source(mdp, v_bar, q_bar)
+    eye = torch.eye(mdp.n_states, dtype=log_pi.dtype, device=log_pi.device)
+    system = eye - mdp.discount * policy_matrix(mdp, pi)
+    u = torch.linalg.solve(system.T, b)
+    return q_bar + pi * u[:, None]
