@@ -384,19 +384,28 @@ def test_auto_picks_newton_at_high_discount_and_keeps_the_sweeps_elsewhere():
     assert choose_solver(to_tabular(m99)) == "newton"
     assert choose_solver(to_tabular(m99), "sweeps") == "sweeps"
     assert choose_solver(to_tabular(m99, horizon=5)) == "sweeps"
-    info = {}
-    soft_value_iteration(to_tabular(m99), torch.tensor(m99.r), info=info, gradient="unrolled")
-    assert "solver" not in info  # the unrolled path sweeps, with no Function
     rng = np.random.default_rng(0)
+    small = random_dense_mdp(rng, 4, 2, gamma=0.99)
+    info = {}
+    soft_value_iteration(to_tabular(small), torch.tensor(small.r), info=info, gradient="unrolled")
+    assert "solver" not in info  # the unrolled path sweeps, with no Function
     ssp = random_dense_mdp(rng, 5, 2, gamma=1.0, n_terminal=1)
     assert choose_solver(to_tabular(ssp)) == "sweeps"
-    # Above the dense limit: a grid (local) from γ = 0.999 on, a random table never.
-    grid = gridworld(50, slip=0.2, discount=0.999, macro_cells=5).mdp
-    assert grid.n_states > newton.NEWTON_DENSE_MAX_STATES
-    assert choose_solver(grid) == "newton"
-    assert choose_solver(grid.replace(discount=0.99)) == "sweeps"
-    spread = random_mdp(3000, 2, 3, discount=0.9999, features="gaussian").mdp
-    assert choose_solver(spread) == "sweeps"
+    # Any table up to 256 states; above, a local one (a grid, a chain) up to 10⁵ states,
+    # or beyond from γ = 0.999 on; never a table of successors spread over all states.
+    assert choose_solver(random_mdp(256, 4, 5, discount=0.99).mdp) == "newton"
+    assert choose_solver(random_mdp(300, 4, 5, discount=0.9999).mdp) == "sweeps"
+    grid = gridworld(50, slip=0.2, discount=0.99, macro_cells=5).mdp
+    assert grid.n_states > 256 and choose_solver(grid) == "newton"
+    n = 100_001
+    chain = TabularMDP(
+        torch.stack([torch.arange(n), torch.clamp(torch.arange(n) + 1, max=n - 1)], -1)[:, None],
+        torch.full((n, 1, 2), 0.5, dtype=torch.float64),
+        torch.full((n,), 1 / n, dtype=torch.float64),
+        discount=0.99,
+    )
+    assert choose_solver(chain) == "sweeps"
+    assert choose_solver(chain.replace(discount=0.999)) == "newton"
 
 
 # ------------------------------------------------------------------------- bad input

@@ -40,6 +40,7 @@ caller then runs the sweeps (``torch_irl.planning.soft``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -56,6 +57,7 @@ from torch_irl.planning.visitation import occupancy_source
 
 __all__ = [
     "NEWTON_DENSE_MAX_STATES",
+    "NEWTON_DENSE_MIN_SPARSE",
     "NEWTON_MAX_STEPS",
     "NEWTON_PATIENCE",
     "NEWTON_SWEEPS",
@@ -63,13 +65,17 @@ __all__ = [
     "PolicySystem",
     "check_solver_options",
     "differentiable_adjoint",
+    "local_table",
     "newton_adjoint",
     "policy64",
     "soft_newton",
+    "use_dense",
 ]
 
-#: Largest S whose systems are factorised densely; sparse LU above.
+#: Largest S whose systems are factorised densely; sparse LU above ...
 NEWTON_DENSE_MAX_STATES = 2048
+#: ... and above this S already for a local table (``local_table``), whose sparse LU is cheap.
+NEWTON_DENSE_MIN_SPARSE = 256
 #: Newton steps after which the solve gives up (it needs 5-15 where it converges).
 NEWTON_MAX_STEPS = 100
 #: Newton steps at the dtype's resolution before the rule is declared out of reach.
@@ -85,7 +91,8 @@ Linear = Literal["auto", "dense", "sparse"]
 class _Pattern:
     """Where the entries of P_π go, for one MDP (cached on it): each (s, a, k) entry of the
     table adds π(a|s)·P(k|s, a) to the slot ``slot[s, a, k]`` of A = I − γ P_π, stored
-    densely (row-major S²) or as CSC (``indptr``, ``indices``, with the diagonal in ``diag``);
+    densely (column-major S²) or as CSC (``indptr``, ``indices``, with the diagonal in
+    ``diag``) of the symmetrically permuted A[order][:, order] (``order`` None: as it is);
     entries into terminal states, and padding, go to a last slot that is dropped."""
 
     slot: np.ndarray  # (S·A·K,) int64
@@ -94,12 +101,14 @@ class _Pattern:
     indptr: np.ndarray  # CSC (sparse only)
     indices: np.ndarray
     diag: np.ndarray  # (S,) slots of the diagonal
+    order: np.ndarray | None = None
 
 
-def _pattern(mdp: TabularMDP, dense: bool) -> _Pattern:
+def _pattern(mdp: TabularMDP, dense: bool, order: np.ndarray | None = None) -> _Pattern:
+    """The cached pattern, or (``order`` given) a new sparse one in that order, cached."""
     key = "_newton_dense" if dense else "_newton_sparse"
     cached: _Pattern | None = getattr(mdp, key, None)
-    if cached is not None:
+    if cached is not None and order is None:
         return cached
     n, n_actions, n_succ = mdp.next_state.shape
     rows = np.repeat(np.arange(n, dtype=np.int64), n_actions * n_succ)
@@ -108,27 +117,28 @@ def _pattern(mdp: TabularMDP, dense: bool) -> _Pattern:
     drop = terminal[cols] | (mdp.prob.cpu().numpy().reshape(-1) == 0)
     diag_keys = np.arange(n, dtype=np.int64)
     if dense:
-        slot = np.where(drop, n * n, rows * n + cols)
+        # Column-major, so that LAPACK factorises the array's transpose view without a copy.
+        slot = np.where(drop, n * n, cols * n + rows)
         empty = np.zeros(0, np.int64)
         pattern = _Pattern(slot, n * n + 1, True, empty, empty, diag_keys * (n + 1))
     else:
+        if order is not None:  # entry (s, t) of A is entry (position of s, of t) of A[order]
+            position = np.empty(n, dtype=np.int64)
+            position[order] = diag_keys
+            rows, cols = position[rows], position[cols]
         # Column-major keys of the entries and of the diagonal; their sorted union is CSC.
         keys = cols * n + rows
+        kept = int((~drop).sum())
         unique, inverse = np.unique(
             np.concatenate([keys[~drop], diag_keys * (n + 1)]), return_inverse=True
         )
         slot = np.full(len(keys), len(unique), dtype=np.int64)
-        slot[~drop] = inverse[: int((~drop).sum())]
+        slot[~drop] = inverse[:kept]
         indptr = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(np.bincount(unique // n, minlength=n), out=indptr[1:])
-        pattern = _Pattern(
-            slot,
-            len(unique) + 1,
-            False,
-            indptr,
-            (unique % n).astype(np.int32),
-            inverse[int((~drop).sum()) :],
-        )
+        diag = inverse[kept:]
+        indices = (unique % n).astype(np.int32)
+        pattern = _Pattern(slot, len(unique) + 1, False, indptr, indices, diag, order)
     object.__setattr__(mdp, key, pattern)
     return pattern
 
@@ -138,7 +148,10 @@ class PolicySystem:
 
     Rows and columns of terminal states are those of the identity (nothing is decided
     there, and mass that reaches them leaves), so a source that is 0 on terminal states has
-    a solution that is 0 there.
+    a solution that is 0 there. The sparse LU orders the unknowns by minimum degree on
+    AᵀA + A once per MDP (the pattern of A is the same for every policy, since π > 0 on
+    every allowed action), and factorises A in that order afterwards: the ordering cost
+    most of the factorisation of a chain (150 of 154 ms for a 10⁴-state bus engine).
 
     Args:
         mdp: the MDP.
@@ -153,27 +166,41 @@ class PolicySystem:
     def __init__(self, mdp: TabularMDP, policy: np.ndarray, *, dense: bool) -> None:
         pattern = _pattern(mdp, dense)
         n = mdp.n_states
+        self.dense = dense
+        self.n_states = n
+        self._lu: Any
+        self._order = pattern.order
+        entries = self._entries(mdp, pattern, policy)
+        singular = ValueError("I − γP_π is singular: the policy does not terminate")
+        if dense:
+            lu, pivots, info = lapack.dgetrf(entries.reshape(n, n).T, overwrite_a=True)
+            if info != 0 or not np.isfinite(lu).all():
+                raise singular
+            self._lu = (lu, pivots)
+            return
+        matrix = sparse.csc_matrix((entries, pattern.indices, pattern.indptr), shape=(n, n))
+        # Diagonal pivots: A is diagonally dominant by rows (strictly for γ < 1).
+        ordered = pattern.order is not None
+        try:
+            self._lu = sparse_linalg.splu(
+                matrix,
+                permc_spec="NATURAL" if ordered else "MMD_AT_PLUS_A",
+                diag_pivot_thresh=0.0,
+                options={"SymmetricMode": True},
+            )
+        except RuntimeError as err:  # "Factor is exactly singular"
+            raise singular from err
+        if not ordered:  # the first factorisation: keep its ordering for the next ones
+            _pattern(mdp, False, np.argsort(self._lu.perm_c))
+
+    @staticmethod
+    def _entries(mdp: TabularMDP, pattern: _Pattern, policy: np.ndarray) -> np.ndarray:
         prob = _cpu64(mdp.prob).reshape(-1)
         weight = (policy[:, :, None] * prob.reshape((*policy.shape, -1))).reshape(-1)
         counts = np.bincount(pattern.slot, weight, minlength=pattern.n_slots)
         entries: np.ndarray = -mdp.discount * counts[:-1]
         entries[pattern.diag] += 1.0
-        self.dense = dense
-        self.n_states = n
-        self._lu: Any
-        if dense:
-            lu, pivots, info = lapack.dgetrf(entries.reshape(n, n), overwrite_a=True)
-            if info != 0 or not np.isfinite(lu).all():
-                raise ValueError("I − γP_π is singular: the policy does not terminate")
-            self._lu = (lu, pivots)
-        else:
-            matrix = sparse.csc_matrix((entries, pattern.indices, pattern.indptr), shape=(n, n))
-            try:
-                self._lu = sparse_linalg.splu(
-                    matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0
-                )
-            except RuntimeError as err:  # "Factor is exactly singular"
-                raise ValueError("I − γP_π is singular: the policy does not terminate") from err
+        return entries
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """x with (I − γ P_π) x = b, for an (S,) float64 b."""
@@ -188,7 +215,13 @@ class PolicySystem:
             lu, pivots = self._lu
             x, _ = lapack.dgetrs(lu, pivots, b, trans=1 if transpose else 0)
             return np.asarray(x)
-        return np.asarray(self._lu.solve(b, trans="T" if transpose else "N"))
+        order = self._order
+        trans = "T" if transpose else "N"
+        if order is None:
+            return np.asarray(self._lu.solve(b, trans=trans))
+        x = np.empty_like(b)
+        x[order] = self._lu.solve(b[order], trans=trans)  # A[order][:, order] y = b[order]
+        return x
 
 
 def _cpu64(t: torch.Tensor) -> np.ndarray:
@@ -196,10 +229,43 @@ def _cpu64(t: torch.Tensor) -> np.ndarray:
     return t.detach().to(device="cpu", dtype=torch.float64).numpy()
 
 
-def _use_dense(mdp: TabularMDP, linear: Linear) -> bool:
+def local_table(mdp: TabularMDP) -> bool:
+    """Whether a sparse LU of I − γP_π is cheap: in a sample of states, at most 1% of the
+    entries reach a successor farther than √S + 1 states in index order, or those that do
+    reach at most ``_HUBS`` distinct states (a grid's rows or a chain, perhaps with a reset
+    such as the bus engine's replacement, fill in little; a table of successors spread over
+    all states, a random MDP, fills it in to dense). Cached on the MDP."""
+    cached: bool | None = getattr(mdp, "_local_table", None)
+    if cached is not None:
+        return cached
+    n = mdp.n_states
+    rows = torch.arange(0, n, max(1, n // 4096), device=mdp.device)
+    live = mdp.prob[rows] > 0
+    far = live & ((mdp.next_state[rows] - rows[:, None, None]).abs() > math.isqrt(n) + 1)
+    hubs = mdp.next_state[rows][far].unique().numel()
+    local = bool(far.sum() * 100 <= live.sum()) or hubs <= _HUBS
+    object.__setattr__(mdp, "_local_table", local)
+    return local
+
+
+#: Distinct far successors that still count as a local table (see local_table).
+_HUBS = 64
+
+
+def use_dense(mdp: TabularMDP, linear: Linear = "auto") -> bool:
+    """Whether ``linear`` means a dense LU for this MDP: ``"auto"`` is dense up to
+    ``NEWTON_DENSE_MIN_SPARSE`` states, and up to ``NEWTON_DENSE_MAX_STATES`` for a table
+    that is not local (whose sparse LU would fill in); sparse above.
+
+    Raises:
+        ValueError: an unknown ``linear``.
+    """
     if linear not in ("auto", "dense", "sparse"):
         raise ValueError(f"linear must be 'auto', 'dense' or 'sparse', got {linear!r}")
-    return linear == "dense" or (linear == "auto" and mdp.n_states <= NEWTON_DENSE_MAX_STATES)
+    if linear != "auto":
+        return linear == "dense"
+    n = mdp.n_states
+    return n <= NEWTON_DENSE_MIN_SPARSE or (n <= NEWTON_DENSE_MAX_STATES and not local_table(mdp))
 
 
 def policy64(mdp: TabularMDP, log_pi: torch.Tensor) -> np.ndarray:
@@ -287,7 +353,7 @@ def soft_newton(
     check_solver_options(tol, max_iters)
     if isinstance(sweeps, bool) or not isinstance(sweeps, int) or sweeps < 0:
         raise ValueError(f"sweeps must be an int >= 0, got {sweeps!r}")
-    dense = _use_dense(mdp, linear)
+    dense = use_dense(mdp, linear)
     reward = reward.detach().contiguous()
     rule = Stopping(mdp, tol, what="soft value iteration (Newton)", patience=NEWTON_PATIENCE)
     v = values

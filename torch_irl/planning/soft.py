@@ -28,7 +28,6 @@ to the reward are exact.
 
 from __future__ import annotations
 
-import math
 import warnings
 from typing import Any, Literal
 
@@ -52,6 +51,7 @@ from torch_irl.planning.newton import (
     PolicySystem,
     check_solver_options,
     differentiable_adjoint,
+    local_table,
     newton_adjoint,
     policy64,
     soft_newton,
@@ -59,7 +59,9 @@ from torch_irl.planning.newton import (
 from torch_irl.planning.visitation import discounted_occupancy, finite_occupancy
 
 __all__ = [
+    "NEWTON_ALWAYS_MAX_STATES",
     "NEWTON_MIN_DISCOUNT",
+    "NEWTON_SPARSE_MAX_STATES",
     "NEWTON_SPARSE_MIN_DISCOUNT",
     "SoftValueIteration",
     "choose_solver",
@@ -69,34 +71,31 @@ __all__ = [
 Gradient = Literal["implicit", "unrolled"]
 Solver = Literal["auto", "sweeps", "newton"]
 
-#: ``solver="auto"`` uses Newton's method from this discount on, up to
-#: ``NEWTON_DENSE_MAX_STATES`` states (a dense LU) ...
+#: ``solver="auto"`` uses Newton's method from this discount on (below it, the sweeps:
+#: results at moderate discounts stay those of earlier releases) ...
 NEWTON_MIN_DISCOUNT = 0.99
-#: ... and above that from this discount on, for tables whose successors lie near their
-#: states (``local_table``: a sparse LU with little fill); sweeps otherwise.
+#: ... up to this many states whatever the table (a dense LU), ...
+NEWTON_ALWAYS_MAX_STATES = 256
+#: ... and for a local table (``local_table``: a sparse LU with little fill) up to this many
+#: states, ...
+NEWTON_SPARSE_MAX_STATES = 100_000
+#: ... or any number of states from this discount on.
 NEWTON_SPARSE_MIN_DISCOUNT = 0.999
-
-
-def local_table(mdp: TabularMDP) -> bool:
-    """Whether the successors of sampled states lie within √S states of them in index
-    order (a grid's rows, a chain): a sparse LU of I − γP_π then fills in little, where a
-    table of successors spread over all states (a random MDP) fills it in to dense."""
-    n = mdp.n_states
-    rows = torch.arange(0, n, max(1, n // 4096), device=mdp.device)
-    live = mdp.prob[rows] > 0
-    far = (mdp.next_state[rows] - rows[:, None, None]).abs() > math.isqrt(n) + 1
-    return not bool(((far & live).sum() * 100) > live.sum())
 
 
 def choose_solver(mdp: TabularMDP, solver: Solver = "auto") -> Literal["sweeps", "newton"]:
     """The solver that ``soft_value_iteration(..., solver=solver)`` runs on this MDP.
 
-    ``"auto"`` is Newton's method for a discount γ ≥ ``NEWTON_MIN_DISCOUNT`` (0.99) up to
-    ``NEWTON_DENSE_MAX_STATES`` (2048) states, and for γ ≥ ``NEWTON_SPARSE_MIN_DISCOUNT``
-    (0.999) above that when the table is local (:func:`local_table`); the sweeps (Anderson
-    acceleration) otherwise, and always for a finite horizon (backward induction) and for
-    γ = 1, whose rate of convergence is the policy's, not γ's
-    (docs/concepts/planning.md#choosing-a-solver).
+    ``"auto"``, from measurements (benchmarks/soft_solvers.py, docs/performance.md): for a
+    discount 0.99 ≤ γ < 1, Newton's method up to ``NEWTON_ALWAYS_MAX_STATES`` (256) states
+    (a dense LU costs less than the sweeps there), and for a local table (``local_table``:
+    a grid, a chain, whose sparse LU fills in little and whose sweeps converge slowly) up to
+    ``NEWTON_SPARSE_MAX_STATES`` (10⁵) states, or any number from γ ≥
+    ``NEWTON_SPARSE_MIN_DISCOUNT`` (0.999) on; the sweeps (Anderson acceleration)
+    otherwise: for γ < 0.99, for a table whose successors are spread over all states (a
+    random MDP: its LU fills in, and its sweeps converge in some 40 whatever γ), for a
+    finite horizon (backward induction) and for γ = 1 (whose rate is the policy's
+    termination, not γ). See docs/concepts/planning.md#choosing-a-solver.
 
     Raises:
         ValueError: an unknown ``solver``.
@@ -105,12 +104,15 @@ def choose_solver(mdp: TabularMDP, solver: Solver = "auto") -> Literal["sweeps",
         raise ValueError(f"solver must be 'auto', 'sweeps' or 'newton', got {solver!r}")
     if solver != "auto":
         return solver
-    if mdp.horizon is not None or mdp.discount == 1:
+    if mdp.horizon is not None or not NEWTON_MIN_DISCOUNT <= mdp.discount < 1:
         return "sweeps"
-    if mdp.n_states <= NEWTON_DENSE_MAX_STATES:
-        return "newton" if mdp.discount >= NEWTON_MIN_DISCOUNT else "sweeps"
-    sparse_ok = mdp.discount >= NEWTON_SPARSE_MIN_DISCOUNT and local_table(mdp)
-    return "newton" if sparse_ok else "sweeps"
+    if mdp.n_states <= NEWTON_ALWAYS_MAX_STATES:
+        return "newton"
+    if not local_table(mdp):
+        return "sweeps"
+    if mdp.n_states <= NEWTON_SPARSE_MAX_STATES or mdp.discount >= NEWTON_SPARSE_MIN_DISCOUNT:
+        return "newton"
+    return "sweeps"
 
 
 def _iterate(
@@ -381,9 +383,9 @@ def soft_value_iteration(
         solver: infinite horizon only: ``"sweeps"`` (plain or accelerated sweeps),
             ``"newton"`` (Newton's method, ``torch_irl.planning.newton``: a few exact solves
             of (I − γP_π)v = r_π + τH(π), whose factorisation the backward pass reuses), or
-            ``"auto"`` (:func:`choose_solver`: Newton for γ ≥ 0.99 up to 2048 states, and
-            for γ ≥ 0.999 on larger local tables; the sweeps otherwise, for γ = 1 and for
-            ``gradient="unrolled"``).
+            ``"auto"`` (:func:`choose_solver`: for γ ≥ 0.99, Newton up to 256 states and on
+            local tables (grids, chains) up to 10⁵ states, or larger ones from γ ≥ 0.999;
+            the sweeps otherwise, for γ = 1 and for ``gradient="unrolled"``).
         info: optional dict for an infinite horizon: the forward pass stores its backups
             under ``"n_iters"``, the solver run under ``"solver"`` and, for Newton's method,
             its steps under ``"newton_steps"``; an (S,) tensor under ``"warm_adjoint"`` starts

@@ -116,6 +116,11 @@ class MaxEntConfig:
         planner_max_iters: most planner sweeps per step.
         warm_start: start each soft planning from the previous step's values.
         gradient: ``"implicit"`` or ``"unrolled"`` soft value iteration gradient.
+        solver: how the soft planner solves an infinite horizon: ``"sweeps"``
+            (Anderson-accelerated), ``"newton"`` (Newton's method, soft policy iteration) or
+            ``"auto"`` (for γ ≥ 0.99: Newton up to 256 states and on grid- or chain-like
+            tables, the sweeps otherwise; ``torch_irl.planning.soft.choose_solver``). Only
+            the soft planner reads it.
         divergence_factor: the run has diverged when the visitation gap ‖μ̃ − D‖₁ stays
             above this multiple of its best value ...
         divergence_patience: ... for this many consecutive steps (0: never stop for it);
@@ -139,6 +144,7 @@ class MaxEntConfig:
     planner_max_iters: int = 10_000
     warm_start: bool = True
     gradient: Literal["implicit", "unrolled"] = "implicit"
+    solver: Literal["auto", "sweeps", "newton"] = "auto"
     divergence_factor: float = 2.0
     divergence_patience: int = 20
     reward_limit: float | None = 1e6
@@ -165,6 +171,14 @@ class MaxEntConfig:
             raise ValueError(f"planner_max_iters must be >= 1, got {self.planner_max_iters}")
         if self.gradient not in ("implicit", "unrolled"):
             raise ValueError(f"gradient must be 'implicit' or 'unrolled', got {self.gradient!r}")
+        if self.solver not in ("auto", "sweeps", "newton"):
+            raise ValueError(f"solver must be 'auto', 'sweeps' or 'newton', got {self.solver!r}")
+        if self.solver == "newton" and self.gradient == "unrolled":
+            raise ValueError("solver 'newton' needs gradient 'implicit' (unrolled sweeps)")
+        if self.planner_tol is not None and not (
+            math.isfinite(self.planner_tol) and self.planner_tol > 0
+        ):
+            raise ValueError(f"planner_tol must be positive or None, got {self.planner_tol!r}")
         if not (math.isfinite(self.divergence_factor) and self.divergence_factor > 1):
             raise ValueError(f"divergence_factor must be > 1, got {self.divergence_factor!r}")
         if self.divergence_patience < 0:
@@ -275,6 +289,7 @@ class MaxEntIRL(StepBudget):
             max_iters=cfg.planner_max_iters,
             gradient=cfg.gradient,
             warm_start=cfg.warm_start,
+            solver=cfg.solver,
         )
         self.step = 0
         self.history: list[dict[str, float]] = []
@@ -302,6 +317,7 @@ class MaxEntIRL(StepBudget):
                 tol=cfg.planner_tol,
                 max_iters=cfg.planner_max_iters,
                 values=self.planner.warm_values,
+                solver=cfg.solver,
             ).policy
         if cfg.planner == "maxent_2008":
             return path_maxent(self.mdp, r, temperature=cfg.temperature).policy
