@@ -9,7 +9,8 @@ Sections (``--sections``, all by default but ``large``):
   drawn over all states) and open gridworlds of 256 to 2048 states at γ = 0.9 to 0.999,
   the measurements behind ``solver="auto"``'s dense rule;
 - ``sparse``: Newton's sparse LU against Anderson on gridworlds of 10⁴ and 10⁵ states and
-  a random MDP of 10⁴, behind its sparse rule (``large`` adds a 10⁶-state gridworld).
+  a random MDP of 10⁴, behind its sparse rule (``large``: a 10⁶-state gridworld at
+  γ = 0.99 and 0.999, which takes an hour).
 
 Each entry is the best and the median of repeated solve + gradient calls within a time
 budget (one call where one takes longer), with the backups (``n_iters``) and whether the
@@ -240,7 +241,7 @@ def main() -> None:
             cases += [("chain", 10_000, g, both) for g in (0.99, 0.999, 0.9999)]
             cases += [("random", 10_000, g, ["anderson"]) for g in (0.99, 0.999, 0.9999)]
         if "large" in sections:
-            cases += [("grid", 1000, 0.999, both), ("grid", 1000, 0.9999, newton_only)]
+            cases += [("grid", 1000, 0.99, both), ("grid", 1000, 0.999, both)]
         rows = []
         for kind, size, discount, solvers in cases:
             build = {"grid": grid_mdp, "chain": bus_engine, "random": random_table}[kind]

@@ -454,3 +454,27 @@ def test_bad_options_are_errors():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         soft_value_iteration(mdp, r, solver="newton")  # no warning where it converges
+
+
+def test_maxent_solver_key():
+    from torch_irl import LinearReward, MaxEntConfig, MaxEntIRL, rollout
+
+    world = random_mdp(30, 3, 3, discount=0.99)
+    features = torch.rand(30, 4, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    uniform = torch.full((30, 3), 1 / 3, dtype=torch.float64)
+    gen = torch.Generator().manual_seed(0)
+    demos = rollout(world.mdp, uniform, 20, max_length=30, generator=gen)
+    weights = {}
+    for solver in ("newton", "sweeps"):
+        cfg = MaxEntConfig(optimizer="sgd", lr=0.5, max_steps=3, tol=0.0, solver=solver)
+        trainer = MaxEntIRL(world.mdp, features, LinearReward(4), demos, config=cfg)
+        trainer.fit()
+        weights[solver] = trainer.model.weight.detach()
+        assert trainer.planner.solver == solver
+    torch.testing.assert_close(weights["newton"], weights["sweeps"], rtol=1e-8, atol=1e-10)
+    with pytest.raises(ValueError, match="solver"):
+        MaxEntConfig(solver="magic")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="gradient"):
+        MaxEntConfig(solver="newton", gradient="unrolled")
+    with pytest.raises(ValueError, match="planner_tol"):
+        MaxEntConfig(planner_tol=0.0)

@@ -41,6 +41,7 @@ caller then runs the sweeps (``torch_irl.planning.soft``).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -401,11 +402,11 @@ def check_solver_options(tol: float, max_iters: int) -> None:
         TypeError: ``tol`` is not a number or ``max_iters`` not an int.
         ValueError: ``tol`` ≤ 0 or not finite; ``max_iters`` < 1.
     """
-    if isinstance(tol, bool) or not isinstance(tol, int | float):
+    if isinstance(tol, bool) or not isinstance(tol, numbers.Real):
         raise TypeError(f"tol must be a float, got {type(tol).__name__}")
-    if not (tol > 0 and np.isfinite(tol)):
+    if not (tol > 0 and math.isfinite(tol)):
         raise ValueError(f"tol must be positive and finite, got {tol}")
-    if isinstance(max_iters, bool) or not isinstance(max_iters, int):
+    if isinstance(max_iters, bool) or not isinstance(max_iters, numbers.Integral):
         raise TypeError(f"max_iters must be an int, got {type(max_iters).__name__}")
     if max_iters < 1:
         raise ValueError(f"max_iters must be >= 1, got {max_iters}")
