@@ -27,6 +27,7 @@ import json
 import platform
 import statistics
 import time
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -168,7 +169,7 @@ def main() -> None:
     parser.add_argument(
         "--sections", default="bus,grid,crossover,sparse", help="bus,grid,crossover,sparse,large"
     )
-    parser.add_argument("--json", help="write the results here")
+    parser.add_argument("--json", help="write the results here (updating its sections)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sections = args.sections.split(",")
@@ -255,9 +256,10 @@ def main() -> None:
                 max_iters=1_000_000,
             )
         results["sparse"] = rows
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
+    if args.json:  # (sections run now replace theirs in an existing file; others stay)
+        path = Path(args.json)
+        previous = json.loads(path.read_text()) if path.exists() else {}
+        path.write_text(json.dumps({**previous, **results}, indent=1))
 
 
 if __name__ == "__main__":

@@ -60,3 +60,26 @@ def test_maxent_steps_on_cuda_equal_the_cpu():
         return trainer.fit().reward
 
     torch.testing.assert_close(fit("cuda").cpu(), fit("cpu"), rtol=1e-7, atol=1e-9)
+
+
+def test_newton_on_cuda_equals_the_cpu():
+    # The factorisations run on the CPU; values, gradients and Hessians come back to the device.
+    world = gridworld(20, slip=0.2, discount=0.999, macro_cells=2)
+    cpu = world.mdp
+    gpu = cpu.to("cuda")
+    features = world.features
+
+    def plan(mdp):
+        theta = torch.ones(features.shape[1], dtype=torch.float64, device=mdp.device)
+
+        def start_value(t):
+            res = soft_value_iteration(mdp, features.to(mdp.device) @ t, solver="newton")
+            return mdp.initial @ res.values
+
+        value = start_value(theta)
+        return value, torch.autograd.functional.hessian(start_value, theta)
+
+    (a, ha), (b, hb) = plan(cpu), plan(gpu)
+    assert b.device.type == "cuda" and hb.device.type == "cuda"
+    torch.testing.assert_close(b.cpu(), a, rtol=1e-10, atol=0)
+    torch.testing.assert_close(hb.cpu(), ha, rtol=1e-8, atol=1e-10)

@@ -81,8 +81,11 @@ NEWTON_DENSE_MIN_SPARSE = 256
 NEWTON_MAX_STEPS = 100
 #: Newton steps at the dtype's resolution before the rule is declared out of reach.
 NEWTON_PATIENCE = 3
-#: Plain contraction sweeps before the first Newton step.
-NEWTON_SWEEPS = 0
+#: Plain contraction sweeps before the first Newton step of a sparse solve, where a sweep
+#: costs a fraction of a factorisation: they save one or two of the 9-11 steps on 10⁴-state
+#: grids and chains. A dense solve starts at once (on the 90-state bus engine a sweep costs
+#: as much as a factorisation, 40-50 µs, and 30 of them save at most one step).
+NEWTON_SWEEPS = 10
 
 Linear = Literal["auto", "dense", "sparse"]
 
@@ -152,7 +155,7 @@ class PolicySystem:
     a solution that is 0 there. The sparse LU orders the unknowns by minimum degree on
     AᵀA + A once per MDP (the pattern of A is the same for every policy, since π > 0 on
     every allowed action), and factorises A in that order afterwards: the ordering cost
-    most of the factorisation of a chain (150 of 154 ms for a 10⁴-state bus engine).
+    most of the factorisation of a chain (145 of 149 ms for a 10⁴-state bus engine).
 
     Args:
         mdp: the MDP.
@@ -326,7 +329,7 @@ def soft_newton(
     tol: float,
     max_iters: int,
     values: torch.Tensor,
-    sweeps: int = NEWTON_SWEEPS,
+    sweeps: int | None = None,
     linear: Linear = "auto",
 ) -> NewtonSolution:
     """Solve V = T(V) by ``sweeps`` plain sweeps, then Newton steps (soft policy iteration).
@@ -338,9 +341,9 @@ def soft_newton(
         tol: the stopping rule's relative accuracy (``Stopping``), > 0.
         max_iters: most backups (sweeps and Newton iterates together), ≥ 1.
         values: (S,) first iterate (0 on terminal states).
-        sweeps: plain contraction sweeps before the first Newton step.
-        linear: ``"dense"`` or ``"sparse"`` LU, or ``"auto"`` (dense up to
-            ``NEWTON_DENSE_MAX_STATES`` states).
+        sweeps: plain contraction sweeps before the first Newton step (None:
+            ``NEWTON_SWEEPS`` for a sparse LU, none for a dense one).
+        linear: ``"dense"`` or ``"sparse"`` LU, or ``"auto"`` (:func:`use_dense`).
 
     Returns:
         A :class:`NewtonSolution`.
@@ -352,9 +355,11 @@ def soft_newton(
     if mdp.horizon is not None:
         raise ValueError("Newton's method solves infinite-horizon problems (horizon None)")
     check_solver_options(tol, max_iters)
+    dense = use_dense(mdp, linear)
+    if sweeps is None:
+        sweeps = 0 if dense else NEWTON_SWEEPS
     if isinstance(sweeps, bool) or not isinstance(sweeps, int) or sweeps < 0:
         raise ValueError(f"sweeps must be an int >= 0, got {sweeps!r}")
-    dense = use_dense(mdp, linear)
     reward = reward.detach().contiguous()
     rule = Stopping(mdp, tol, what="soft value iteration (Newton)", patience=NEWTON_PATIENCE)
     v = values
