@@ -10,7 +10,9 @@ Sections (``--sections``, all by default but ``large``):
   the measurements behind ``solver="auto"``'s dense rule;
 - ``sparse``: Newton's sparse LU against Anderson on gridworlds of 10⁴ and 10⁵ states and
   a random MDP of 10⁴, behind its sparse rule (``large``: a 10⁶-state gridworld at
-  γ = 0.99 and 0.999, which takes an hour).
+  γ = 0.99 and 0.999, which takes an hour);
+- ``krylov`` (not by default): one Newton system solved by the sparse LU and by GMRES with
+  an incomplete-LU preconditioner, on the 10⁴-state grid and a random table.
 
 Each entry is the best and the median of repeated solve + gradient calls within a time
 budget (one call where one takes longer), with the backups (``n_iters``) and whether the
@@ -34,6 +36,7 @@ import torch
 
 from torch_irl import TabularMDP, soft_value_iteration
 from torch_irl.envs import gridworld, random_mdp
+from torch_irl.planning.newton import local_table
 
 SOLVERS = {  # name → keyword arguments of soft_value_iteration
     "sweeps": {"solver": "sweeps", "accelerate": False},
@@ -162,12 +165,65 @@ def random_table(n: int, discount: float) -> tuple[TabularMDP, torch.Tensor]:
     return world.mdp, world.true_reward
 
 
+def krylov_against_lu(mdp: TabularMDP) -> list[dict[str, Any]]:
+    """One system of Newton's method, A = I − γP_π for the uniform policy, solved by the
+    sparse LU Newton uses and by restarted GMRES (SciPy) with an incomplete-LU preconditioner
+    (drop tolerance 1e-4, fill factor 10) to a relative residual of 1e-12. A random table
+    skips the LU (it fills in to dense)."""
+    import numpy as np
+    import scipy.sparse as sparse
+    import scipy.sparse.linalg as sparse_linalg
+
+    n, n_actions, n_succ = mdp.next_state.shape
+    pi = np.full(n * n_actions, 1 / n_actions)
+    weight = (pi[:, None] * mdp.prob.numpy().reshape(-1, n_succ)).reshape(-1)
+    rows = np.repeat(np.arange(n), n_actions * n_succ)
+    matrix = sparse.identity(n, format="csc") - mdp.discount * sparse.csc_matrix(
+        (weight, (rows, mdp.next_state.numpy().reshape(-1))), shape=(n, n)
+    )
+    b = np.ones(n)
+    out = []
+    methods = ["gmres+ilu"] if not local_table(mdp) else ["splu", "gmres+ilu"]
+    for method in methods:
+        start = time.perf_counter()
+        iterations = 1
+        if method == "splu":
+            x = sparse_linalg.splu(matrix, permc_spec="MMD_AT_PLUS_A").solve(b)
+        else:
+            ilu = sparse_linalg.spilu(matrix, drop_tol=1e-4, fill_factor=10)
+            counter = {"n": 0}
+
+            def count(_: Any, counter: dict[str, int] = counter) -> None:
+                counter["n"] += 1
+
+            x, _ = sparse_linalg.gmres(
+                matrix,
+                b,
+                M=sparse_linalg.LinearOperator((n, n), ilu.solve),
+                rtol=1e-12,
+                atol=0.0,
+                restart=50,
+                maxiter=2000,
+                callback=count,
+                callback_type="pr_norm",
+            )
+            iterations = counter["n"]
+        seconds = time.perf_counter() - start
+        residual = float(np.abs(matrix @ x - b).max())
+        out.append(
+            {"method": method, "seconds": seconds, "iterations": iterations, "residual": residual}
+        )
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--budget", type=float, default=2.0, help="seconds per entry")
     parser.add_argument(
-        "--sections", default="bus,grid,crossover,sparse", help="bus,grid,crossover,sparse,large"
+        "--sections",
+        default="bus,grid,crossover,sparse",
+        help="bus,grid,crossover,sparse,large,krylov",
     )
     parser.add_argument("--json", help="write the results here (updating its sections)")
     args = parser.parse_args()
@@ -256,6 +312,25 @@ def main() -> None:
                 max_iters=1_000_000,
             )
         results["sparse"] = rows
+    if "krylov" in sections:
+        print("\none Newton system (I − γP_π)x = 1, uniform π: sparse LU against GMRES + ILU")
+        print("| MDP | S | γ | method | seconds | iterations | residual |")
+        print("|---|---|---|---|---|---|---|")
+        rows = []
+        for kind, size, discount in (
+            ("grid", 100, 0.999),
+            ("grid", 100, 0.9999),
+            ("random", 10_000, 0.999),
+        ):
+            mdp, _ = grid_mdp(size, discount) if kind == "grid" else random_table(size, discount)
+            for row in krylov_against_lu(mdp):
+                rows.append({"mdp": kind, "n_states": mdp.n_states, "discount": discount, **row})
+                print(
+                    f"| {kind} | {mdp.n_states} | {discount} | {row['method']} | "
+                    f"{row['seconds']:.3g} | {row['iterations']} | {row['residual']:.1e} |",
+                    flush=True,
+                )
+        results["krylov"] = rows
     if args.json:  # (sections run now replace theirs in an existing file; others stay)
         path = Path(args.json)
         previous = json.loads(path.read_text()) if path.exists() else {}
