@@ -64,7 +64,10 @@ def test_soft_values_dominate_hard_values(case, temperature):
     mdp, reward = case
     soft = soft_value_iteration(mdp, reward, temperature=temperature).values
     hard = value_iteration(mdp, reward).values
-    assert torch.all(soft >= hard - 1e-9)
+    # Each solve is accurate to tol·max(1, ‖V‖) (tol = 1e-10 in float64): with one action
+    # the two are equal, and only that accuracy separates them.
+    accuracy = 2e-10 * max(1.0, float(hard.abs().max()))
+    assert torch.all(soft >= hard - accuracy)
 
 
 @PROPERTY
