@@ -97,9 +97,18 @@ def enabled(*tensors: torch.Tensor) -> bool:
     return not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
 
 
-def _threads() -> None:
+#: A call over fewer entries than this runs on one thread: starting and joining a parallel
+#: region costs more than the work (and, with another process on the cores, far more: a
+#: thread that is not scheduled stalls the region; docs/performance.md).
+SERIAL_MAX_ENTRIES = 1 << 15
+
+
+def _threads(entries: int) -> None:
     # Follow torch's thread count, so that one setting (torch.set_num_threads) governs both.
     assert numba is not None
+    if entries < SERIAL_MAX_ENTRIES:
+        numba.set_num_threads(1)
+        return
     numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
 
 
@@ -793,7 +802,7 @@ def expected_next(mdp: TabularMDP, values: torch.Tensor) -> torch.Tensor:
         return (mdp.prob * values[mdp.next_state]).sum(-1)
     layout = _layout(mdp)
     out = torch.empty(mdp.n_states, mdp.n_actions, dtype=values.dtype)
-    _threads()
+    _threads(mdp.next_state.numel())
     _expected_next(layout.chunk, layout.forward, _np(values), out.numpy().reshape(-1))
     return out
 
@@ -807,7 +816,7 @@ def push(mdp: TabularMDP, mass: torch.Tensor) -> torch.Tensor:
         )
     layout = _layout(mdp)
     out = torch.empty(mdp.n_states, dtype=mass.dtype)
-    _threads()
+    _threads(mdp.next_state.numel())
     _push(
         layout.chunk,
         layout.incoming(layout.src_pair, layout.prob_t),
@@ -851,7 +860,7 @@ def soft_sweep(
     if out is None:
         out = torch.empty(mdp.n_states, dtype=mdp.dtype)
     scalar = _scalar(mdp.dtype)
-    _threads()
+    _threads(mdp.next_state.numel())
     delta, size = _soft_sweep(
         layout.chunk,
         layout.actions,
@@ -908,7 +917,7 @@ def _backups(
     q = torch.empty(horizon, mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
     log_pi = torch.empty_like(q)
     scalar = _scalar(mdp.dtype)
-    _threads()
+    _threads(mdp.next_state.numel())
     _backward_induction(
         layout.chunk,
         layout.actions,
@@ -950,7 +959,7 @@ def finite_occupancy(
     states = torch.zeros(mdp.n_states, dtype=mdp.dtype)
     pairs = torch.zeros(mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
     scalar = _scalar(mdp.dtype)
-    _threads()
+    _threads(mdp.next_state.numel())
     _finite_occupancy(
         layout.chunk,
         layout.actions,
@@ -976,7 +985,7 @@ class _LogSoftmax(torch.autograd.Function):
         rows = x.detach().reshape(-1, x.shape[-1]).contiguous()
         out = torch.empty_like(rows)
         scalar = _scalar(x.dtype)
-        _threads()
+        _threads(rows.numel())
         _log_softmax_rows(
             _chunk(len(rows)), rows.numpy(), scalar(1 / temperature), scalar(0), out.numpy()
         )
@@ -1029,7 +1038,7 @@ def anderson_differences(
         return norm, row, (d_residuals[:count] @ residual).double().cpu()
     before = np.zeros(0, _np(image).dtype)
     image_before, f_before = (before, before) if previous is None else map(_np, previous)
-    _threads()
+    _threads(image.numel())
     norm, row, rhs = _anderson_differences(
         _chunk(len(image)),
         _np(image),
@@ -1051,7 +1060,7 @@ def valid_policy(mdp: TabularMDP, policy: torch.Tensor, atol: float) -> bool | N
     where the kernels do not apply."""
     if not enabled(policy) or policy.dtype not in (torch.float32, torch.float64):
         return None
-    _threads()
+    _threads(policy.numel())
     rows = _np(policy).reshape(-1, mdp.n_states, mdp.n_actions)
     valid = _valid_policy_rows(
         _chunk(mdp.n_states), rows, _np(mdp.allowed), _np(mdp.terminal), float(atol)
@@ -1064,7 +1073,7 @@ def _log_softmax_vjp(y: torch.Tensor, grad: torch.Tensor, temperature: float) ->
     g = grad.reshape(rows.shape).contiguous()
     out = torch.empty_like(rows)
     scalar = _scalar(y.dtype)
-    _threads()
+    _threads(rows.numel())
     _log_softmax_grad(
         _chunk(len(rows)),
         rows.numpy(),
@@ -1130,7 +1139,7 @@ class OccupancyOperator:
         if layout.weight_owner[0] is not self._token:
             if layout.weight.size == 0:
                 layout.weight.resize(layout.prob_t.shape, refcheck=False)
-            _threads()
+            _threads(self.mdp.next_state.numel())
             _pair_weights(
                 layout.chunk,
                 layout.src_pair,
@@ -1157,7 +1166,7 @@ class OccupancyOperator:
         if out is None:
             out = torch.empty(mdp.n_states, dtype=mdp.dtype)
         scalar = _scalar(mdp.dtype)
-        _threads()
+        _threads(mdp.next_state.numel())
         delta, size = _occupancy_sweep(
             layout.chunk,
             layout.incoming(layout.src_state, weight),
