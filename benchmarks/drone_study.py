@@ -7,7 +7,8 @@ shipped config (the same code as ``python train.py CONFIG``, built around the ma
 - SARSA with the study's hyper-parameters (γ = 0.75), and with γ = 1;
 - SARSA from expert (N = 100 expert trajectories);
 - the RBF logistic apprenticeship learner from 500 expert trajectories, on coordinates, and
-  on raw state indices as in the study's code;
+  on raw state indices with the study's kernel width (the encoding its code also uses,
+  docs/drone_study.md#the-studys-text-its-code-and-this-library);
 - MaxEnt IRL from the same 500 trajectories.
 
 Each learned policy is measured exactly on the true model, from uniform random starts: the
@@ -59,7 +60,7 @@ METHODS = {
         ["expert.n_demos=100", "expert.validation_fraction=0"],
     ),
     "apprenticeship, coordinates": ("drone_apprenticeship", ALL_DEMOS),
-    "apprenticeship, state indices (the study's code)": (
+    "apprenticeship, state indices (the study's c)": (
         "drone_apprenticeship",
         # Its features cannot express the policy (the training loss stalls at 1.38 against
         # 1.56 for θ = 0, for any regulariser); 50 Newton steps a point say as much.
@@ -154,6 +155,12 @@ def main() -> None:
     parser.add_argument("--maps", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--scaling", type=int, nargs="*", default=[10, 20, 50, 100, 200, 500, 1000])
     parser.add_argument("--scaling-seeds", type=int, default=3)
+    parser.add_argument(
+        "--methods",
+        nargs="*",
+        help="re-run only the methods whose names contain one of these words (e.g. "
+        "apprenticeship); the other rows of --out are kept as they are",
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "drone_study.json")
     parser.add_argument("--figures", type=Path, default=ROOT / "docs" / "images")
     args = parser.parse_args()
@@ -166,6 +173,8 @@ def main() -> None:
         seconds = time.perf_counter() - start
         rows = [("policy iteration (expert)", expert, {"seconds": seconds})]
         for name, (config, overrides) in METHODS.items():
+            if args.methods and not any(word in name for word in args.methods):
+                continue
             policy, used, figures = learn(config, [*overrides, f"seed={seed}"], world)
             rows.append((name, policy, used))
             if seed == args.maps[0] and name in FIGURES:  # the study's Figs. 4.2 and 4.5
@@ -191,6 +200,25 @@ def main() -> None:
             print(json.dumps(row), flush=True)
     if scaling:
         scaling_figure(scaling, args.figures / "apprenticeship_scaling.png")
+    if args.methods and args.out.is_file():  # keep the rows of the methods not re-run
+        earlier = json.loads(args.out.read_text())
+        rerun = {(r["map"], r["method"]) for r in table}
+        known = {*METHODS, "policy iteration (expert)"}  # rows of renamed methods go
+        kept = [
+            r
+            for r in earlier["table"]
+            if (r["map"], r["method"]) not in rerun and r["method"] in known
+        ]
+        table = sorted(
+            kept + table,
+            key=lambda r: (
+                r["map"],
+                [*METHODS, r["method"]].index(r["method"])
+                if not r["method"].startswith("policy")
+                else -1,
+            ),
+        )
+        scaling = scaling or earlier["scaling"]
     args.out.write_text(json.dumps({"table": table, "scaling": scaling}, indent=1) + "\n")
     header = "| map | method | success | crash-free | cost (optimal) | agreement (visited) | time |"
     print(header + " used |")

@@ -283,7 +283,7 @@ def successor_kernel_features(
     - ``"coordinates"`` (the study's stated intent): its grid coordinates in cell units,
       (row, column), or (row, column, layer) where a third coordinate is a layer such as the
       drone's carrying flag; layers are ``layer_gap`` cells apart.
-    - ``"index"`` (the study's code): the state index as one number, so that the kernel
+    - ``"index"`` (as the study's code): the state index as one number, so that the kernel
       compares index distances: on the drone world, index = 2·cell + carrying, a kernel
       nearly blind to carrying whose neighbours across a row are ~2·columns apart.
 
