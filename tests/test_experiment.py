@@ -35,9 +35,10 @@ TINY = {
     "sarsa": ["trainer.n_episodes=40", "trainer.max_episode_steps=50", "trainer.n_parallel=8"],
     "lp_irl": [],
     "abbeel_ng": ["trainer.max_steps=3"],
+    "mle": ["trainer.max_steps=3", "data.n_units=20", "data.n_periods=60"],
 }
 #: Trainers that learn a reward (the others learn a policy only).
-REWARD_LEARNERS = {"maxent", "lp_irl", "abbeel_ng"}
+REWARD_LEARNERS = {"maxent", "lp_irl", "abbeel_ng", "mle"}
 RUN_FILES = {
     "config.yaml",
     "checkpoint.pt",
@@ -69,6 +70,7 @@ def test_the_shipped_configs_are_the_documented_ones():
         "drone_sarsa",
         "drone_sarsa_from_expert",
         "cliffwalking_sarsa",
+        "bus_engine_mle",
     }
     quickstart = (ROOT / "docs" / "quickstart.md").read_text()
     assert all(f"`{p.name}`" in quickstart for p in CONFIGS)
@@ -153,6 +155,7 @@ RESUMED = {
         "logging.checkpoint_every=2",
         "expert.n_demos=120",
         "evaluation.n_episodes=50",
+        "trainer.max_bound=512",  # 11 points: enough to be killed in the middle of the path
     ],
 }
 

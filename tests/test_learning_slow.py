@@ -130,3 +130,46 @@ def test_the_shipped_gridworld_config_meets_its_tol():
     result = setup.trainer.fit()
     assert result.converged and result.status.startswith("converged")
     assert result.n_steps < setup.trainer.config.max_steps
+
+
+def _bus_monte_carlo(n_panels, n_units, seed):
+    """(estimates, {method: standard errors}) of the two-step NFXP estimator on panels of
+    n_units × 120 months simulated from Rust's group-4 parameters."""
+    from torch_irl.data.simulate import simulate_panel
+    from torch_irl.envs import bus_engine
+    from torch_irl.envs.bus_engine import estimate_increments
+    from torch_irl.inference import estimate_table
+    from torch_irl.trainers.mle import MaximumLikelihoodIRL
+
+    world = bus_engine()
+    policy = soft_value_iteration(world.mdp, world.true_reward).policy
+    gen = torch.Generator().manual_seed(seed)
+    estimates, ses = [], {"hessian": [], "bhhh": []}
+    for _ in range(n_panels):
+        panel = simulate_panel(world.mdp, policy, n_units=n_units, n_periods=120, generator=gen)
+        first = estimate_increments(panel, discount=world.mdp.discount)
+        result = MaximumLikelihoodIRL(first.mdp, world.features, LinearReward(2), panel).fit()
+        assert result.converged
+        estimates.append(result.theta)
+        for method in ses:
+            ses[method].append(estimate_table(result, method=method).std_errors)
+    return (
+        world.info["parameters"],
+        torch.stack(estimates),
+        {k: torch.stack(v) for k, v in ses.items()},
+    )
+
+
+def test_bus_engine_monte_carlo_coverage_and_consistency():
+    """200 panels of 100 buses × 120 months: the 95% intervals of the Hessian and of BHHH
+    cover the truth in 92-98% of panels. The mean estimate at that size is biased upward by
+    about 2.5% for θ₁ (the MLE's finite-sample bias: 2.53% here, 2.70% over 400 other
+    panels, docs/algorithms/maximum_likelihood.md), and within 2% of the truth with four
+    times the buses."""
+    truth, est, ses = _bus_monte_carlo(200, 100, seed=0)
+    for method, se in ses.items():
+        cover = ((est - truth).abs() <= 1.959963984540054 * se).double().mean(0)
+        assert torch.all((cover >= 0.92) & (cover <= 0.98)), (method, cover)
+    assert torch.all(((est.mean(0) - truth) / truth).abs() < 0.04)
+    truth, est, _ = _bus_monte_carlo(100, 400, seed=1)
+    assert torch.all(((est.mean(0) - truth) / truth).abs() < 0.02), est.mean(0)

@@ -87,6 +87,7 @@ def test_a_failing_trial_is_recorded_and_the_others_finish(local_ray, tmp_path):
     assert table["failed"] == 1
 
 
+@pytest.mark.slow  # Ray, a kill and a resume: in CI's slow phase
 def test_resume_after_a_kill_skips_finished_trials(tmp_path):
     sweep = _sweep_file(tmp_path, {"trainer.lr": [0.02, 0.05, 0.1, 0.2]}, seeds=1)
     full_root, killed_root = tmp_path / "full", tmp_path / "killed"

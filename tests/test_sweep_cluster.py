@@ -36,6 +36,7 @@ def _ray(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([exe, *args], capture_output=True, text=True, timeout=180)
 
 
+@pytest.mark.slow  # a two-node Ray cluster: in CI's slow phase
 def test_a_sweep_on_a_two_node_cluster(tmp_path):
     port = _free_port()
     head = _ray(

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import inspect
+import math
 import re
 import types
 import typing
@@ -25,7 +26,7 @@ from typing import Any, Literal
 import torch
 import yaml
 
-from torch_irl.envs import drone_world, gridworld, objectworld, random_mdp
+from torch_irl.envs import bus_engine, drone_world, gridworld, objectworld, random_mdp
 from torch_irl.fieldtypes import check_field_types, short_repr, short_text
 from torch_irl.trainers.registry import TRAINERS
 
@@ -34,10 +35,13 @@ __all__ = [
     "MAX_YAML_NODES",
     "WORLD_BUILDERS",
     "ConfigError",
+    "CounterfactualConfig",
+    "DataConfig",
     "EvaluationConfig",
     "ExperimentConfig",
     "ExpertConfig",
     "FeaturesConfig",
+    "InferenceConfig",
     "LearnerConfig",
     "LoggingConfig",
     "RewardConfig",
@@ -80,6 +84,7 @@ WORLD_BUILDERS: dict[str, Callable[..., Any]] = {
     "objectworld": objectworld,
     "drone": drone_world,
     "random": random_mdp,
+    "bus_engine": bus_engine,
 }
 #: Builder arguments that a config does not set (the experiment passes them).
 _INTERNAL_ARGS = {"dtype", "generator", "objects"}
@@ -98,7 +103,8 @@ class WorldConfig:
     """The world (section ``world``).
 
     Attributes:
-        kind: ``gridworld``, ``objectworld``, ``drone``, ``random``, ``gymnasium`` or ``file``.
+        kind: ``gridworld``, ``objectworld``, ``drone``, ``random``, ``bus_engine``,
+            ``gymnasium`` or ``file``.
         params: the other keys of the section: the keyword arguments of the world's builder
             (``torch_irl.envs.gridworld`` etc.; see docs/worlds/), and for a generated map
             (objectworld, drone, random) ``seed``, the map's seed (null: the run's seed; map
@@ -107,7 +113,9 @@ class WorldConfig:
             ``path`` (a world ``.npz``, relative to the config file).
     """
 
-    kind: Literal["gridworld", "objectworld", "drone", "random", "gymnasium", "file"] = "gridworld"
+    kind: Literal[
+        "gridworld", "objectworld", "drone", "random", "bus_engine", "gymnasium", "file"
+    ] = "gridworld"
     params: Mapping[str, Any] = field(default_factory=dict)
 
 
@@ -186,7 +194,7 @@ class FeaturesConfig:
             drone world), plus the world's landmarks (the drone's pick-up) and terminal states.
         waypoints: kernel: the waypoint states themselves, instead of the grid.
         encoding: kernel: encode a state by its grid ``coordinates`` or by its ``index``
-            (the drone study's code).
+            (as the drone study's code does).
         kernel_c: kernel: c of exp(−c‖y − w‖²) (null: 1/waypoint_every² on coordinates, the
             study's 1e-4 on indices).
         layer_gap: kernel: distance in cells between the layers of a world with a third
@@ -334,6 +342,133 @@ class LoggingConfig:
 
 
 @dataclass(frozen=True)
+class DataConfig:
+    """Behaviour data: a panel instead of demonstrations sampled from an expert (section
+    ``data``; docs/concepts/panel_data.md, docs/algorithms/maximum_likelihood.md).
+
+    With ``path`` set or ``simulate`` true, the run's data are a panel (one row per unit and
+    period), the learner's transitions are estimated from it (``transitions``), and the
+    trainer is given the panel (the ``mle`` trainer fits every row's choice) and its
+    segments as demonstrations (every other trainer). Otherwise the section is unused.
+
+    Attributes:
+        path: a panel file, CSV or Parquet (relative to the config file; the run's
+            ``config.yaml`` stores it resolved); it takes precedence over ``simulate``.
+        simulate: simulate a panel from the world's soft-optimal policy at
+            ``expert.temperature`` (the data-generating process of a discrete choice model).
+        n_units, n_periods: the simulated panel's size.
+        unit, time, action: the file's column names.
+        state: the state column, or several columns mapped to one index by ``grid``.
+        grid: the sizes of the ``state`` columns (row-major index), for several columns.
+        min_periods: the fewest rows a unit may have.
+        transitions: how the learner's transitions are estimated: ``frequency`` (observed
+            successor frequencies, ``torch_irl.estimate_transitions``), ``structured``
+            (the world's own estimator, e.g. the bus engine's pooled mileage increments) or
+            ``known`` (the world's transitions, not estimated).
+        smoothing: frequency: additive (Dirichlet) smoothing α per cell of the support.
+        support: frequency: the smoothing's support, the successors seen after the action
+            anywhere (``action``) or all states (``all``).
+        unobserved: frequency: what to do with (s, a) pairs never observed: ``error``,
+            ``uniform``, ``stay`` or ``disallow``.
+        resample: draw the panel's units with replacement with this seed (a bootstrap
+            replicate, e.g. one trial of a sweep; null: the panel as it is).
+    """
+
+    path: str | None = None
+    simulate: bool = False
+    n_units: int = 100
+    n_periods: int = 120
+    unit: str = "unit"
+    time: str = "time"
+    state: str | tuple[str, ...] = "state"
+    action: str = "action"
+    grid: tuple[int, ...] | None = None
+    min_periods: int = 2
+    transitions: Literal["frequency", "structured", "known"] = "frequency"
+    smoothing: float = 0.0
+    support: Literal["action", "all"] = "action"
+    unobserved: Literal["error", "uniform", "stay", "disallow"] = "error"
+    resample: int | None = None
+
+    def __post_init__(self) -> None:
+        check_field_types(self)
+        _require(self.n_units >= 1, f"n_units must be >= 1, got {self.n_units}")
+        _require(self.n_periods >= 1, f"n_periods must be >= 1, got {self.n_periods}")
+        _require(self.min_periods >= 1, f"min_periods must be >= 1, got {self.min_periods}")
+        _require(self.smoothing >= 0, f"smoothing must be >= 0, got {self.smoothing}")
+        _require(
+            self.resample is None or self.resample >= 0,
+            f"resample must be a seed >= 0 or null, got {self.resample}",
+        )
+
+    @property
+    def active(self) -> bool:
+        """Whether the run's data are a panel (a file or a simulation)."""
+        return self.path is not None or self.simulate
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    """Standard errors of an estimate (section ``inference``; the ``mle`` trainer).
+
+    Attributes:
+        methods: the covariance estimators tabulated (``hessian``, ``bhhh``, ``sandwich``,
+            ``cluster``: clustered by unit); the first is the one printed and logged.
+        level: the intervals' confidence level.
+        bootstrap: replicates of a bootstrap over units, refitting the whole estimator
+            (first stage included) on each (0: none; a ``bootstrap`` row joins the table).
+    """
+
+    methods: tuple[Literal["hessian", "bhhh", "sandwich", "cluster"], ...] = (
+        "hessian",
+        "bhhh",
+        "sandwich",
+        "cluster",
+    )
+    level: float = 0.95
+    bootstrap: int = 0
+
+    def __post_init__(self) -> None:
+        check_field_types(self)
+        _require(len(self.methods) > 0, "methods must list at least one estimator")
+        _require(0.0 < self.level < 1.0, f"level must lie in (0, 1), got {self.level}")
+        _require(
+            self.bootstrap == 0 or self.bootstrap >= 2,
+            f"bootstrap must be 0 or >= 2 replicates, got {self.bootstrap}",
+        )
+
+
+@dataclass(frozen=True)
+class CounterfactualConfig:
+    """Counterfactuals of a fitted model (section ``counterfactuals``; the ``mle`` trainer;
+    ``torch_irl.inference.counterfactual``).
+
+    Attributes:
+        parameter: the estimated parameter to change (a name of the estimate table, e.g.
+            ``RC``; null: no counterfactuals).
+        scale: the factors it is multiplied by, one counterfactual each (1: the estimate).
+        world: world keys to change as well (e.g. ``increments`` for other dynamics): the
+            counterfactual then runs on the world built with them.
+        action: the action whose long-run rate is drawn against the parameter (the bus
+            engine's replacements: ``1``).
+    """
+
+    parameter: str | None = None
+    scale: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0)
+    world: Mapping[str, Any] = field(default_factory=dict)
+    action: int = 1
+
+    def __post_init__(self) -> None:
+        check_field_types(self)
+        _require(len(self.scale) > 0, "scale must list at least one factor")
+        _require(
+            all(math.isfinite(v) for v in self.scale),
+            f"scale must be finite numbers, got {list(self.scale)}",
+        )
+        _require(self.action >= 0, f"action must be >= 0, got {self.action}")
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """A whole run.
 
@@ -343,7 +478,8 @@ class ExperimentConfig:
             map (unless `world.seed` names it: map k is drawn from generator seed k).
         device: ``cpu`` or ``cuda``.
         dtype: ``float64`` or ``float32``.
-        world, learner, expert, features, reward, trainer, evaluation, logging: the sections.
+        world, learner, expert, data, features, reward, trainer, evaluation, inference,
+            counterfactuals, logging: the sections.
         source: where the config was read from (not a key).
     """
 
@@ -354,10 +490,13 @@ class ExperimentConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
+    data: DataConfig = field(default_factory=DataConfig)
     features: FeaturesConfig = field(default_factory=FeaturesConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     trainer: TrainerSection = field(default_factory=TrainerSection)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+    counterfactuals: CounterfactualConfig = field(default_factory=CounterfactualConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     source: str = field(default="<dict>", compare=False)
 
@@ -379,9 +518,12 @@ class ExperimentConfig:
 _SECTIONS = {
     "learner": LearnerConfig,
     "expert": ExpertConfig,
+    "data": DataConfig,
     "features": FeaturesConfig,
     "reward": RewardConfig,
     "evaluation": EvaluationConfig,
+    "inference": InferenceConfig,
+    "counterfactuals": CounterfactualConfig,
     "logging": LoggingConfig,
 }
 _TOP_KEYS = ["name", "seed", "device", "dtype", "world", *_SECTIONS, "trainer"]
@@ -596,6 +738,9 @@ def parse_config(data: Mapping[str, Any] | None, *, source: str = "<dict>") -> E
             sections["expert"] = dataclasses.replace(
                 expert, demos_file=str(base / expert.demos_file)
             )
+        panel = sections["data"]
+        if panel.path is not None:
+            sections["data"] = dataclasses.replace(panel, path=str(base / panel.path))
     try:
         return ExperimentConfig(**top, world=world, trainer=trainer, source=source, **sections)
     except ValueError as err:

@@ -11,7 +11,13 @@ from typing import Any, BinaryIO, cast
 
 import numpy as np
 
-__all__ = ["convergence_curve", "learning_curve", "save_png", "validation_curve"]
+__all__ = [
+    "convergence_curve",
+    "interval_curve",
+    "learning_curve",
+    "save_png",
+    "validation_curve",
+]
 
 
 def _canvas(width: float = 6.4, height: float = 3.6) -> tuple[Any, Any]:
@@ -127,3 +133,42 @@ def save_png(path: str | os.PathLike[str], image: np.ndarray) -> None:
     from torch_irl.files import atomic_write
 
     atomic_write(path, lambda f: imsave(cast(BinaryIO, f), image, format="png"))
+
+
+def interval_curve(
+    x: Sequence[float],
+    y: Sequence[float],
+    low: Sequence[float] | None,
+    high: Sequence[float] | None,
+    *,
+    xlabel: str,
+    ylabel: str,
+    title: str,
+    marker: float | None = None,
+    band: str = "interval",
+) -> np.ndarray:
+    """A curve with its confidence band (e.g. a counterfactual's outcome against a
+    parameter), the estimate's own x marked.
+
+    Args:
+        x, y: the curve.
+        low, high: the band (None: no band).
+        xlabel, ylabel, title: labels.
+        marker: an x to mark with a vertical line (the estimate), or None.
+        band: the band's legend label.
+    """
+    fig, canvas = _canvas()
+    ax = fig.add_subplot(1, 1, 1)
+    order = np.argsort(np.asarray(x, dtype=float))
+    xs, ys = np.asarray(x, dtype=float)[order], np.asarray(y, dtype=float)[order]
+    ax.plot(xs, ys, marker="o", markersize=3)
+    if low is not None and high is not None:
+        lo, hi = np.asarray(low, dtype=float)[order], np.asarray(high, dtype=float)[order]
+        ax.fill_between(xs, lo, hi, alpha=0.25, label=band)
+        ax.legend(fontsize=8)
+    if marker is not None:
+        ax.axvline(marker, color="grey", linewidth=0.8)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    return _pixels(fig, canvas)

@@ -3,6 +3,7 @@
 from torch_irl.data.demonstrations import FORMAT_VERSION, Demonstrations
 from torch_irl.data.panel import PARQUET_MISSING, Panel, PanelTransitions, read_panel
 from torch_irl.data.rollout import rollout
+from torch_irl.data.simulate import simulate_panel
 from torch_irl.data.transitions import TransitionEstimate, estimate_transitions
 
 __all__ = [
@@ -15,4 +16,5 @@ __all__ = [
     "estimate_transitions",
     "read_panel",
     "rollout",
+    "simulate_panel",
 ]

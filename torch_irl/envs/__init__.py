@@ -1,5 +1,7 @@
-"""Worlds: gridworld, objectworld, drone delivery, Gymnasium toy-text, random MDPs."""
+"""Worlds: gridworld, objectworld, drone delivery, the bus-engine replacement model,
+Gymnasium toy-text, random MDPs."""
 
+from torch_irl.envs.bus_engine import bus_engine
 from torch_irl.envs.drone import drone_world
 from torch_irl.envs.gridworld import gridworld
 from torch_irl.envs.gym import from_gymnasium
@@ -7,4 +9,12 @@ from torch_irl.envs.objectworld import objectworld
 from torch_irl.envs.random import random_mdp
 from torch_irl.envs.world import World
 
-__all__ = ["World", "drone_world", "from_gymnasium", "gridworld", "objectworld", "random_mdp"]
+__all__ = [
+    "World",
+    "bus_engine",
+    "drone_world",
+    "from_gymnasium",
+    "gridworld",
+    "objectworld",
+    "random_mdp",
+]

@@ -20,7 +20,8 @@ from torch_irl.config import (
     ExperimentConfig,
     generated_world,
 )
-from torch_irl.data import Demonstrations, rollout
+from torch_irl.data import Demonstrations, Panel, estimate_transitions, read_panel, rollout
+from torch_irl.data.simulate import simulate_panel
 from torch_irl.envs import World, from_gymnasium
 from torch_irl.envs.file import load_world
 from torch_irl.features import (
@@ -31,6 +32,7 @@ from torch_irl.features import (
     successor_kernel_features,
 )
 from torch_irl.fieldtypes import short_repr, short_text
+from torch_irl.inference import resample_units
 from torch_irl.mdp import TabularMDP
 from torch_irl.memory import TooLarge, check_memory
 from torch_irl.planning import soft_value_iteration, value_iteration
@@ -38,7 +40,7 @@ from torch_irl.rewards import LinearReward, MLPReward
 from torch_irl.trainers.protocol import Trainer
 from torch_irl.trainers.registry import TRAINERS, TrainerInputs
 
-__all__ = ["Setup", "build", "seeded"]
+__all__ = ["Setup", "build", "refit", "seeded"]
 
 
 @dataclass
@@ -54,6 +56,8 @@ class Setup:
     validation_demos: Demonstrations | None
     model: torch.nn.Module
     trainer: Trainer
+    panel: Panel | None = None
+    transitions: Any = None  # the estimate of the learner's transitions from the panel
 
 
 def seeded(config: ExperimentConfig, offset: int) -> torch.Generator:
@@ -242,6 +246,81 @@ def _demos(
         raise ConfigError(f"expert.validation_fraction: {err}") from None
 
 
+def _panel(config: ExperimentConfig, world: World, policy: torch.Tensor) -> Panel:
+    """The run's panel: read from ``data.path``, or simulated from the expert's policy
+    (``data.simulate``); its units resampled with ``data.resample``."""
+    data = config.data
+    if data.path is not None:
+        try:
+            panel = read_panel(
+                data.path,
+                unit=data.unit,
+                time=data.time,
+                state=data.state,
+                action=data.action,
+                n_states=None if data.grid is not None else world.mdp.n_states,
+                n_actions=world.mdp.n_actions,
+                grid=data.grid,
+                min_periods=data.min_periods,
+            )
+        except FileNotFoundError as err:
+            raise ConfigError(f"data.path: {err}") from None
+        except ImportError as err:  # Parquet without pyarrow
+            raise ConfigError(f"data.path: {err}") from None
+        except ValueError as err:
+            raise ConfigError(f"data.path: {err}") from None
+        if panel.n_states != world.mdp.n_states:
+            raise ConfigError(
+                f"data.grid: the panel's states number {panel.n_states}, the world's "
+                f"{world.mdp.n_states}"
+            )
+    else:
+        try:
+            panel = simulate_panel(
+                world.mdp,
+                policy,
+                n_units=data.n_units,
+                n_periods=data.n_periods,
+                generator=seeded(config, 2),
+            )
+        except ValueError as err:
+            raise ConfigError(f"data.n_units: {err}") from None
+    if data.resample is not None:
+        panel = resample_units(panel, torch.Generator().manual_seed(data.resample))
+    return panel
+
+
+def _estimated_mdp(config: ExperimentConfig, world: World, panel: Panel) -> tuple[TabularMDP, Any]:
+    """The learner's transitions from the panel (``data.transitions``), and the estimate."""
+    data, mdp = config.data, world.mdp
+    if data.transitions == "known":
+        return mdp.replace(initial=panel.start_distribution(dtype=mdp.dtype)), None
+    try:
+        if data.transitions == "structured":
+            estimator = world.info.get("transition_estimator")
+            if estimator is None:
+                raise ConfigError(
+                    f"data.transitions: the {world.name} world declares no structured "
+                    "estimator; use frequency or known"
+                )
+            estimate = estimator(panel, discount=mdp.discount, dtype=mdp.dtype)
+        else:
+            estimate = estimate_transitions(
+                panel,
+                smoothing=data.smoothing,
+                support=data.support,
+                unobserved=data.unobserved,
+                discount=mdp.discount,
+                horizon=mdp.horizon,
+                terminal=mdp.terminal,
+                allowed=mdp.allowed,
+                dtype=mdp.dtype,
+            )
+    except ValueError as err:
+        raise ConfigError(f"data.transitions: {short_text(str(err))}") from None
+    return estimate.mdp, estimate
+
+
 def _model(config: ExperimentConfig, n_features: int, dtype: torch.dtype) -> torch.nn.Module:
     r = config.reward
     gen = seeded(config, 4)
@@ -301,7 +380,17 @@ def _build(
     if world is None:
         world = _build_world(config, dtype)
     expert = _expert_policy(config, world)
-    if demos is None:
+    panel, estimate = None, None
+    if config.data.active:  # behaviour data: a panel, and transitions estimated from it
+        panel = _panel(config, world, expert)
+        train, validation = panel.to_demonstrations(), None
+        if demos is not None and not _same_demos(demos[0], train):
+            raise ConfigError(
+                "data: the panel differs from the one the run started with (its saved "
+                "demonstrations); restore it, or start a new run"
+            )
+        estimated, estimate = _estimated_mdp(config, world, panel)
+    elif demos is None:
         train, validation = _demos(config, world, expert)
     else:
         train, validation = demos
@@ -311,7 +400,7 @@ def _build(
                     part.validate(world.mdp)
             except ValueError as err:
                 raise ConfigError(f"saved demonstrations: {err}") from None
-    learner = _learner_mdp(config, world.mdp)
+    learner = _learner_mdp(config, world.mdp if panel is None else estimated)
     if learner.horizon is not None and train.max_length > learner.horizon:
         raise ConfigError(
             f"learner.horizon: demonstrations have up to {train.max_length} decisions, more "
@@ -337,9 +426,59 @@ def _build(
         expert_policy=expert.to(device),
         logger=logger,
         generator=seeded(config, 5),
+        panel=panel,
+        parameter_names=world.info.get("parameter_names"),
     )
     try:
         trainer = entry.build(inputs, config.trainer.config)
     except (TypeError, ValueError) as err:
         raise ConfigError(f"trainer: {err}") from None
-    return Setup(config, world, learner, features, expert, train, validation, model, trainer)
+    return Setup(
+        config,
+        world,
+        learner,
+        features,
+        expert,
+        train,
+        validation,
+        model,
+        trainer,
+        panel=panel,
+        transitions=estimate,
+    )
+
+
+def refit(setup: Setup, panel: Panel) -> Trainer:
+    """A trainer of the run's config on another panel (e.g. a bootstrap draw of its units):
+    the learner's transitions estimated from it, the model and trainer built anew.
+
+    Raises:
+        ConfigError: the panel cannot be estimated from (e.g. an unobserved pair).
+    """
+    config = setup.config
+    estimated, _ = _estimated_mdp(config, setup.world, panel)
+    learner = _learner_mdp(config, estimated)
+    device = torch.device(config.device)
+    model = _model(config, setup.features.shape[-1], setup.learner_mdp.dtype).to(device)
+    inputs = TrainerInputs(
+        mdp=learner.to(device=device),
+        features=setup.features.to(device),
+        reward_model=model,
+        demos=panel.to_demonstrations(),
+        reward=setup.world.true_reward,
+        expert_policy=setup.expert_policy.to(device),
+        logger=None,
+        generator=seeded(config, 5),
+        panel=panel,
+        parameter_names=setup.world.info.get("parameter_names"),
+    )
+    return TRAINERS[config.trainer.name].build(inputs, config.trainer.config)
+
+
+def _same_demos(a: Demonstrations, b: Demonstrations) -> bool:
+    return all(
+        torch.equal(x, y)
+        for x, y in zip(
+            (a.states, a.actions, a.lengths), (b.states, b.actions, b.lengths), strict=True
+        )
+    )

@@ -121,6 +121,8 @@ def train_main(argv: Sequence[str] | None = None, *, command: str = "python trai
         print(f"  {key:32s} {summary[key]:.6g}")
     for key, why in summary["skipped"].items():
         print(f"  {key:32s} skipped: {why}")
+    if "estimate_table" in summary:
+        print(summary["estimate_table"])
     for warning in summary.get("warnings", []):
         print(f"  warning: {warning}")
     print(f"  stopped: {summary.get('status') or summary['steps']}")

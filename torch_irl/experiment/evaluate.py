@@ -26,9 +26,10 @@ from torch_irl.metrics import (
     success_rate,
 )
 from torch_irl.planning import state_visitation, value_iteration
+from torch_irl.trainers.mle import ChoiceData, choice_log_likelihood
 from torch_irl.trainers.protocol import TrainerResult
 
-__all__ = ["Evaluation", "acting_policy", "evaluate", "pictures"]
+__all__ = ["FROM_FILE", "TRUTH_METRICS", "Evaluation", "acting_policy", "evaluate", "pictures"]
 
 #: Why the reward metrics are skipped for a trainer that learns only a policy.
 NO_REWARD = "the trainer learns a policy, not a reward"
@@ -71,8 +72,60 @@ def _episode_limit(setup: Setup, policy: torch.Tensor) -> int:
     return min(limit, policy.shape[0]) if policy.ndim == 3 else limit
 
 
+#: Why the metrics against the world's truth are skipped for data read from a file.
+FROM_FILE = (
+    "the data come from a file: the world is the model's structure, not the truth that "
+    "generated them"
+)
+#: The metrics that compare with the world's true reward or expert.
+TRUTH_METRICS = (
+    "eval/evd",
+    "eval/evd_soft",
+    "eval/reward_correlation",
+    "eval/policy_agreement",
+    "eval/policy_agreement_weighted",
+    "eval/expected_return",
+    "eval/expert_return",
+)
+
+
 def evaluate(setup: Setup, result: TrainerResult) -> Evaluation:
-    """The ``eval/`` metrics of a trainer's result (docs/logging.md)."""
+    """The ``eval/`` metrics of a trainer's result (docs/logging.md).
+
+    With a panel (``data``), the fit to its choices (``eval/choice_agreement``,
+    ``eval/log_likelihood_per_choice``); for a panel read from a file, only those: the
+    world's reward and expert are then a model, not the truth.
+    """
+    fit = {} if setup.panel is None else _choice_fit(setup, result)
+    if setup.config.data.path is not None:
+        return Evaluation(fit, dict.fromkeys(TRUTH_METRICS, FROM_FILE))
+    evaluation = _against_the_world(setup, result)
+    return Evaluation(
+        {**fit, **evaluation.metrics},
+        evaluation.skipped,
+        evaluation.trap_states,
+        evaluation.warnings,
+    )
+
+
+def _choice_fit(setup: Setup, result: TrainerResult) -> dict[str, float]:
+    """How the trainer's policy fits the panel's every choice."""
+    assert setup.panel is not None
+    choices = ChoiceData.from_panel(setup.panel, horizon=setup.learner_mdp.horizon)
+    policy = result.policy.detach().cpu()
+    log_policy = policy.clamp_min(1e-300).log()
+    cells = tuple(choices.cells.T)
+    best = policy.argmax(-1)[cells[:-1]]
+    hits = float((choices.counts * (best == cells[-1])).sum())
+    n = choices.n_observations
+    return {
+        "eval/choice_agreement": hits / n,
+        "eval/log_likelihood_per_choice": float(choice_log_likelihood(log_policy, choices)) / n,
+    }
+
+
+def _against_the_world(setup: Setup, result: TrainerResult) -> Evaluation:
+    """The metrics against the world's true reward, expert and goal."""
     world, cfg = setup.world, setup.config.evaluation
     mdp, true, expert = world.mdp, world.true_reward, setup.expert_policy
     acting = acting_policy(setup, result)

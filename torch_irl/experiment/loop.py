@@ -32,6 +32,7 @@ import yaml
 
 from torch_irl.config import ExperimentConfig, config_to_dict, parse_config, read_yaml
 from torch_irl.experiment.build import Setup, build
+from torch_irl.experiment.estimation import estimation
 from torch_irl.experiment.evaluate import evaluate, pictures
 from torch_irl.experiment.rundir import (
     DEMO_FILES,
@@ -56,6 +57,8 @@ __all__ = ["CHECKPOINT_VERSION", "RunInterrupted", "default_run_dir", "run"]
 
 #: Version of checkpoint.pt (2: the checkpoint records the digests of the run's inputs).
 CHECKPOINT_VERSION = 2
+#: A simulated panel, as the run's data (``data.simulate``), readable with ``data.path``.
+PANEL_FILE = "panel.csv"
 
 #: What a checkpoint of an older version needs, for the error that refuses it.
 _UPGRADE = (
@@ -199,6 +202,16 @@ class _Run:
         setup.train_demos.save(self.run_dir / DEMO_FILES[0])
         if setup.validation_demos is not None:
             setup.validation_demos.save(self.run_dir / DEMO_FILES[1])
+        data = setup.config.data
+        if setup.panel is not None and data.path is None:  # the simulated data, to read back
+            state = data.state if isinstance(data.state, str) else "state"
+            setup.panel.to_csv(
+                self.run_dir / PANEL_FILE,
+                unit=data.unit,
+                time=data.time,
+                state=state,
+                action=data.action,
+            )
         self.checkpoint()
 
     def checkpoint(self) -> None:
@@ -269,11 +282,15 @@ def _inputs(setup: Setup) -> dict[str, str | None]:
         setup.expert_policy,
     )
     validation = setup.validation_demos
-    return {
+    inputs = {
         "world": world,
         DEMO_FILES[0]: demos_digest(setup.train_demos),
         DEMO_FILES[1]: None if validation is None else demos_digest(validation),
     }
+    if setup.panel is not None:  # every row, where the demonstrations drop each last action
+        p = setup.panel
+        inputs["panel"] = digest(p.unit, p.time, p.state, p.action)
+    return inputs
 
 
 def _resume(
@@ -302,6 +319,12 @@ def _resume(
     saved = check_demos(run_dir, inputs, source="the checkpoint", required=True)
     # seeded: the same world, expert and initial model, trained on the saved demonstrations
     setup = build(config, demos=(saved[DEMO_FILES[0]], saved.get(DEMO_FILES[1])))
+    if _inputs(setup).get("panel") != inputs.get("panel"):
+        raise RunDirectoryError(
+            f"{run_dir / 'config.yaml'} reads a panel (data.path "
+            f"{config.data.path or '(simulated)'}) that differs from the one the checkpoint "
+            "records; restore it, or start a new run"
+        )
     if _inputs(setup)["world"] != inputs["world"]:
         what = f"world.path {config.world.params['path']}" if config.world.kind == "file" else ""
         raise RunDirectoryError(
@@ -345,9 +368,10 @@ def _recorded_inputs(state: Mapping[str, Any], path: Path) -> dict[str, str | No
     names = ("world", *DEMO_FILES)
     if (
         not isinstance(inputs, dict)
-        or inputs.keys() != set(names)
+        or not set(names) <= inputs.keys() <= {*names, "panel"}
         or not all(isinstance(inputs[k], str) for k in names[:2])
         or not isinstance(inputs[DEMO_FILES[1]], str | None)
+        or not isinstance(inputs.get("panel"), str | None)
     ):
         raise RunDirectoryError(f"{path}: not a torch_irl checkpoint (no record of its inputs)")
     return dict(inputs)
@@ -493,7 +517,13 @@ def _train_and_evaluate(current: _Run, logger: RunLogger) -> dict[str, Any]:
     logger.scalars(trainer.step, {k: v for k, v in final.items() if k not in last})
     if evaluation.skipped:
         logger.text("eval/skipped", _markdown_table(evaluation.skipped, ("metric", "why")))
+    estimates = estimation(setup, result)
     warnings = [*result.warnings, *evaluation.warnings]
+    if estimates is not None:
+        warnings += estimates.warnings
+        estimates.write(run_dir)
+        logger.scalars(trainer.step, estimates.scalars())
+        logger.text("estimates", "```\n" + estimates.tables[0].format() + "\n```")
     if warnings:
         logger.text("warnings", "\n".join(f"- {w}" for w in warnings))
     if "eval/trap_states" in evaluation.metrics:
@@ -506,7 +536,10 @@ def _train_and_evaluate(current: _Run, logger: RunLogger) -> dict[str, Any]:
         atomic_write_text(run_dir / "trap_states.json", json.dumps(traps, indent=1) + "\n")
     if log.histogram_every:
         logger.histograms(trainer.named_parameters(), trainer.step)
-    for name, image in {**pictures(setup, result), **trainer.figures()}.items():
+    figures = {**pictures(setup, result), **trainer.figures()}
+    if estimates is not None:
+        figures.update(estimates.figures)
+    for name, image in figures.items():
         logger.image(f"images/{name}", image, trainer.step)
         save_png(run_dir / f"{name}.png", image)
     hp_metrics = {k: v for k, v in {**final, **evaluation.metrics}.items() if math.isfinite(v)}
@@ -523,6 +556,7 @@ def _train_and_evaluate(current: _Run, logger: RunLogger) -> dict[str, Any]:
         **evaluation.metrics,
         "skipped": evaluation.skipped,
         "warnings": warnings,
+        **({} if estimates is None else estimates.summary()),
     }
     atomic_write_text(
         run_dir / "metrics.json", json.dumps(summary, indent=2, sort_keys=True) + "\n"

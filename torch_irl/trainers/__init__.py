@@ -1,6 +1,6 @@
-"""Trainers: MaxEnt IRL, linear-programming IRL, Abbeel & Ng's projection method, the
-RBF-kernel logistic apprenticeship learner, SARSA and Q-learning; ``registry`` maps their
-names to configs and builders."""
+"""Trainers: MaxEnt IRL, maximum-likelihood IRL (NFXP), linear-programming IRL, Abbeel &
+Ng's projection method, the RBF-kernel logistic apprenticeship learner, SARSA and
+Q-learning; ``registry`` maps their names to configs and builders."""
 
 from torch_irl.trainers.abbeel_ng import AbbeelNgConfig, AbbeelNgProjection, AbbeelNgResult
 from torch_irl.trainers.apprenticeship import (
@@ -17,6 +17,7 @@ from torch_irl.trainers.maxent import (
     TrainingDiverged,
     optimizer_class,
 )
+from torch_irl.trainers.mle import MaximumLikelihoodIRL, MLEConfig, MLEResult
 from torch_irl.trainers.model_free import SARSA, QLearning, TDConfig, TDResult
 
 __all__ = [
@@ -30,9 +31,12 @@ __all__ = [
     "LPIRLConfig",
     "LPIRLResult",
     "LinearProgrammingIRL",
+    "MLEConfig",
+    "MLEResult",
     "MaxEntConfig",
     "MaxEntIRL",
     "MaxEntResult",
+    "MaximumLikelihoodIRL",
     "QLearning",
     "RBFLogisticApprenticeship",
     "TDConfig",

@@ -15,12 +15,13 @@ from typing import Any
 import torch
 from torch import nn
 
-from torch_irl.data import Demonstrations
+from torch_irl.data import Demonstrations, Panel
 from torch_irl.mdp import TabularMDP
 from torch_irl.trainers.abbeel_ng import AbbeelNgConfig, AbbeelNgProjection
 from torch_irl.trainers.apprenticeship import ApprenticeshipConfig, RBFLogisticApprenticeship
 from torch_irl.trainers.lp_irl import LinearProgrammingIRL, LPIRLConfig
 from torch_irl.trainers.maxent import MaxEntConfig, MaxEntIRL
+from torch_irl.trainers.mle import MaximumLikelihoodIRL, MLEConfig
 from torch_irl.trainers.model_free import SARSA, QLearning, TDConfig
 from torch_irl.trainers.protocol import Logger, Trainer, TrainerResult
 
@@ -42,6 +43,10 @@ class TrainerInputs:
             its demonstrations (LP IRL's finite form, as in Ng & Russell 2000).
         logger: ``logger(step, metrics)``.
         generator: seeded random source for trainers that sample.
+        panel: the behaviour data when the run's data are a panel (the ``mle`` trainer fits
+            its every row); ``demos`` are then its segments.
+        parameter_names: the world's names of the features (a linear reward's parameters),
+            where it has them.
     """
 
     mdp: TabularMDP
@@ -52,6 +57,8 @@ class TrainerInputs:
     expert_policy: torch.Tensor
     logger: Logger | None
     generator: torch.Generator
+    panel: Panel | None = None
+    parameter_names: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -95,6 +102,20 @@ def _build_lp_irl(inputs: TrainerInputs, config: LPIRLConfig) -> Trainer:
     return LinearProgrammingIRL(inputs.mdp, expert, config=config, logger=inputs.logger)
 
 
+def _build_mle(inputs: TrainerInputs, config: MLEConfig) -> Trainer:
+    names = inputs.parameter_names
+    n_parameters = sum(p.numel() for p in inputs.reward_model.parameters())
+    return MaximumLikelihoodIRL(
+        inputs.mdp,
+        inputs.features,
+        inputs.reward_model,
+        inputs.panel if inputs.panel is not None else inputs.demos,
+        parameter_names=names if names is not None and len(names) == n_parameters else None,
+        config=config,
+        logger=inputs.logger,
+    )
+
+
 def _model_free(cls: type[SARSA] | type[QLearning]) -> Callable[[TrainerInputs, Any], Trainer]:
     def build(inputs: TrainerInputs, config: TDConfig) -> Trainer:
         return cls(
@@ -114,6 +135,7 @@ TRAINERS: dict[str, TrainerEntry] = {
     "apprenticeship": TrainerEntry(ApprenticeshipConfig, _build_apprenticeship),
     "lp_irl": TrainerEntry(LPIRLConfig, _build_lp_irl),
     "abbeel_ng": TrainerEntry(AbbeelNgConfig, _build_abbeel_ng),
+    "mle": TrainerEntry(MLEConfig, _build_mle),
     "sarsa": TrainerEntry(TDConfig, _model_free(SARSA)),
     "q_learning": TrainerEntry(TDConfig, _model_free(QLearning)),
 }
