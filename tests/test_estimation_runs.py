@@ -187,3 +187,24 @@ def test_a_bootstrap_row_joins_the_table(tmp_path):
     hessian = {r["name"]: r["std_error"] for r in rows if r["method"] == "hessian"}
     for r in boot:
         assert 0.1 * hessian[r["name"]] < r["std_error"] < 10 * hessian[r["name"]]
+
+
+def test_every_tag_of_an_estimation_run_is_documented(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    code, run = _run(tmp_path, "tags")
+    assert code == 0
+    acc = EventAccumulator(str(run / "tensorboard"), size_guidance={"images": 0})
+    acc.Reload()
+    tags = acc.Tags()
+    assert "estimates/text_summary" in tags["tensors"]
+    glossary = (ROOT / "docs" / "logging.md").read_text()
+    names = ("theta_1", "RC")
+    for tag in tags["scalars"] + tags["images"]:
+        generic = tag
+        for name in names:
+            generic = generic.replace(f"/{name}", "/<name>").replace(f"_{name}", "_<parameter>")
+        assert f"`{tag}`" in glossary or f"`{generic}`" in glossary, tag
+    assert acc.Scalars("estimate/RC")[-1].value == pytest.approx(
+        json.loads((run / "metrics.json").read_text())["estimate/RC"]
+    )

@@ -307,3 +307,32 @@ def test_log_policy_jacobian_in_a_shortest_path_with_terminals():
         live = ~terminal
         torch.testing.assert_close(jac[live, :, k], fd[live], rtol=1e-6, atol=1e-8)
         assert torch.all(jac[terminal] == 0)
+
+
+def test_the_three_optimisers_reach_the_same_maximum():
+    mdp, phi, _, demos = _problem(6)
+    estimates = {}
+    for optimizer in ("newton", "bhhh", "lbfgs"):
+        config = MLEConfig(optimizer=optimizer, tol=1e-10, max_steps=200)
+        result = MaximumLikelihoodIRL(mdp, phi, LinearReward(3), demos, config=config).fit()
+        assert result.converged, optimizer
+        estimates[optimizer] = result.theta
+    torch.testing.assert_close(estimates["bhhh"], estimates["newton"], rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(estimates["lbfgs"], estimates["newton"], rtol=1e-5, atol=1e-6)
+
+
+def test_an_mlp_reward_fits_by_lbfgs_at_least_as_well_as_the_linear_one():
+    from torch_irl.rewards import MLPReward
+
+    mdp, phi, _, demos = _problem(7)
+    linear = MaximumLikelihoodIRL(mdp, phi, LinearReward(3), demos).fit()
+    model = MLPReward(3, (16,), generator=torch.Generator().manual_seed(0))
+    trainer = MaximumLikelihoodIRL(
+        mdp, phi, model, demos, config=MLEConfig(optimizer="lbfgs", max_steps=30, tol=1e-6)
+    )
+    start = trainer.log_likelihood(trainer.theta)
+    result = trainer.fit()
+    assert result.log_likelihood > start
+    # An MLP on the same features can express the linear reward's policy and more.
+    assert result.log_likelihood >= linear.log_likelihood - 0.5
+    assert len(result.parameter_names) == sum(p.numel() for p in model.parameters())

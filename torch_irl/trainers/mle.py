@@ -60,8 +60,9 @@ class MLEConfig:
             (Berndt, Hall, Hall & Hausman 1974: the outer product of scores as the curvature)
             or ``"lbfgs"`` (for reward models with many parameters, e.g. an MLP).
         max_steps: the most optimiser iterations.
-        tol: newton, bhhh: stop when the predicted gain of another step, ½ gᵀM⁻¹g (M the
-            curvature used), is ≤ tol (in log-likelihood units); lbfgs: when max|∂L/∂θ| ≤ tol.
+        tol: stop when the predicted gain of another step, ½ gᵀM⁻¹g, is ≤ tol (in
+            log-likelihood units), M the curvature: the negative Hessian (newton) or the
+            outer product of the scores (bhhh; lbfgs, which only tests it).
         temperature: τ, the scale of the choice shocks (1: Rust's normalisation).
         solver: how the inner fixed point is solved (``"auto"``, ``"sweeps"``, ``"newton"``;
             ``torch_irl.soft_value_iteration``).
@@ -484,7 +485,15 @@ class MaximumLikelihoodIRL(StepBudget):
 
     def _lbfgs_step(self) -> dict[str, float]:
         theta = self.theta.clone().requires_grad_(True)
-        optimizer = torch.optim.LBFGS([theta], lr=1.0, max_iter=20, line_search_fn="strong_wolfe")
+        n = self.choices.n_observations
+        optimizer = torch.optim.LBFGS(  # on −L/n: its gradient tolerance is ours over n
+            [theta],
+            lr=1.0,
+            max_iter=20,
+            tolerance_grad=self.config.tol / n,
+            tolerance_change=1e-15,
+            line_search_fn="strong_wolfe",
+        )
         first: dict[str, float] = {}
 
         def closure() -> float:
@@ -506,21 +515,28 @@ class MaximumLikelihoodIRL(StepBudget):
                 )
             return float(loss.detach())
 
-        grad = self._value_and_grad(self.theta, hessian=False)[1]
-        if float(grad.abs().max()) <= self.config.tol:
+        value, grad, _, _ = self._value_and_grad(self.theta, hessian=False)
+        # The stopping rule of the others, with the outer product of the scores as the
+        # curvature: an absolute gradient tolerance would meet the inner solve's noise.
+        direction, _ = self._direction(self.theta, grad, None)
+        gain = 0.5 * float(grad @ direction)
+        if gain <= self.config.tol:
             self.converged = True
-            value = self.log_likelihood(self.theta)
-            return {"train/log_likelihood": value, "train/grad_norm": float(grad.norm())}
+            return {
+                "train/log_likelihood": value,
+                "train/grad_norm": float(grad.norm()),
+                "train/predicted_gain": gain,
+            }
         optimizer.step(closure)
         self.theta = theta.detach()
         self.step += 1
-        return first
+        return {**first, "train/predicted_gain": gain}
 
     # --------------------------------------------------------------------- results
     def _status(self) -> str:
         last = self.history[-1] if self.history else {}
-        gain = last.get("train/predicted_gain", last.get("train/grad_norm", math.nan))
-        what = "predicted gain" if "train/predicted_gain" in last else "|∂L/∂θ|"
+        gain = last.get("train/predicted_gain", math.nan)
+        what = "predicted gain"
         if self.converged:
             return f"converged at step {self.step}: {what} {gain:.2e} ≤ tol {self.config.tol:g}"
         if self.step >= self.config.max_steps:
