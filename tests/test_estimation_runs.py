@@ -208,3 +208,24 @@ def test_every_tag_of_an_estimation_run_is_documented(tmp_path):
     assert acc.Scalars("estimate/RC")[-1].value == pytest.approx(
         json.loads((run / "metrics.json").read_text())["estimate/RC"]
     )
+
+
+def test_resample_draws_the_panels_units_with_the_runs_seed():
+    from torch_irl.config import load_config
+    from torch_irl.experiment import build
+
+    base = ["data.path=data/bus_engine_panel.csv", "world.n_bins=90"]
+    original = build(load_config(CONFIG, base)).panel
+    draws = []
+    for seed in (0, 1, 0):
+        config = load_config(CONFIG, [*base, "data.resample=true", f"seed={seed}"])
+        draws.append(build(config).panel)
+    assert draws[0].n_units == original.n_units and torch.equal(draws[0].state, draws[2].state)
+    assert not torch.equal(draws[0].state, draws[1].state)
+    # Every drawn unit is one of the file's, whole: its rows are that unit's rows.
+    by_name = {
+        name: original.state[original.unit == u].tolist()
+        for u, name in enumerate(original.unit_names)
+    }
+    for u, name in enumerate(draws[1].unit_names):
+        assert draws[1].state[draws[1].unit == u].tolist() == by_name[name.split("#")[0]]

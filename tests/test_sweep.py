@@ -67,6 +67,7 @@ def test_a_sweep_end_to_end(local_ray, tmp_path):
         mean, se = np.mean(values), np.std(values, ddof=1) / math.sqrt(2)
         assert entry["eval/evd"]["mean"] == pytest.approx(mean)
         assert entry["eval/evd"]["se"] == pytest.approx(se)
+        assert entry["eval/evd"]["sd"] == pytest.approx(np.std(values, ddof=1))
         assert entry["eval/evd"]["ci95"] == pytest.approx(
             [mean - T_975[1] * se, mean + T_975[1] * se]
         )

@@ -370,8 +370,9 @@ class DataConfig:
             anywhere (``action``) or all states (``all``).
         unobserved: frequency: what to do with (s, a) pairs never observed: ``error``,
             ``uniform``, ``stay`` or ``disallow``.
-        resample: draw the panel's units with replacement with this seed (a bootstrap
-            replicate, e.g. one trial of a sweep; null: the panel as it is).
+        resample: draw the panel's units with replacement, seeded by the run's ``seed``: a
+            bootstrap replicate, so that a sweep over seeds of a config with a panel file is
+            a bootstrap (the sweep's ``sd`` of an estimate is its bootstrap standard error).
     """
 
     path: str | None = None
@@ -388,7 +389,7 @@ class DataConfig:
     smoothing: float = 0.0
     support: Literal["action", "all"] = "action"
     unobserved: Literal["error", "uniform", "stay", "disallow"] = "error"
-    resample: int | None = None
+    resample: bool = False
 
     def __post_init__(self) -> None:
         check_field_types(self)
@@ -396,10 +397,6 @@ class DataConfig:
         _require(self.n_periods >= 1, f"n_periods must be >= 1, got {self.n_periods}")
         _require(self.min_periods >= 1, f"min_periods must be >= 1, got {self.min_periods}")
         _require(self.smoothing >= 0, f"smoothing must be >= 0, got {self.smoothing}")
-        _require(
-            self.resample is None or self.resample >= 0,
-            f"resample must be a seed >= 0 or null, got {self.resample}",
-        )
 
     @property
     def active(self) -> bool:

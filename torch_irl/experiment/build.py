@@ -61,9 +61,9 @@ class Setup:
 
 
 def seeded(config: ExperimentConfig, offset: int) -> torch.Generator:
-    """The run's random source number ``offset`` (demos 2, split 3, model 4, trainer 5,
-    evaluation 6, pictures 7; a generated world's map is seeded by ``world.seed``, by
-    default the run's seed itself)."""
+    """The run's random source number ``offset`` (demos or a simulated panel 2, split 3,
+    model 4, trainer 5, evaluation 6, pictures 7, the bootstrap 8, a resampled panel 9; a
+    generated world's map is seeded by ``world.seed``, by default the run's seed itself)."""
     return torch.Generator().manual_seed(config.seed * 1000 + offset)
 
 
@@ -248,7 +248,7 @@ def _demos(
 
 def _panel(config: ExperimentConfig, world: World, policy: torch.Tensor) -> Panel:
     """The run's panel: read from ``data.path``, or simulated from the expert's policy
-    (``data.simulate``); its units resampled with ``data.resample``."""
+    (``data.simulate``); its units drawn with replacement with ``data.resample``."""
     data = config.data
     if data.path is not None:
         try:
@@ -285,8 +285,8 @@ def _panel(config: ExperimentConfig, world: World, policy: torch.Tensor) -> Pane
             )
         except ValueError as err:
             raise ConfigError(f"data.n_units: {err}") from None
-    if data.resample is not None:
-        panel = resample_units(panel, torch.Generator().manual_seed(data.resample))
+    if data.resample:
+        panel = resample_units(panel, seeded(config, 9))
     return panel
 
 

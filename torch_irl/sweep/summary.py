@@ -91,10 +91,12 @@ def _summary(rows: list[dict[str, Any]], keys: Sequence[str]) -> list[dict[str, 
             x = np.array([r[m] for r in done if r.get(m) is not None and math.isfinite(r[m])])
             if x.size == 0:
                 continue
-            se = float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else None
+            sd = float(x.std(ddof=1)) if x.size > 1 else None
+            se = sd / math.sqrt(x.size) if sd is not None else None
             half = float(student.ppf(0.975, x.size - 1)) * se if se is not None else None
             entry[m] = {
                 "mean": float(x.mean()),
+                "sd": sd,
                 "se": se,
                 "ci95": None if half is None else [float(x.mean()) - half, float(x.mean()) + half],
                 "n": int(x.size),
@@ -123,7 +125,7 @@ def _flat_summary(summary: list[dict[str, Any]], keys: Sequence[str]) -> list[di
         row: dict[str, Any] = {}
         for k, v in entry.items():
             if isinstance(v, dict) and k not in keys:  # a metric's statistics
-                row[f"{k} mean"], row[f"{k} se"] = v["mean"], v["se"]
+                row[f"{k} mean"], row[f"{k} sd"], row[f"{k} se"] = v["mean"], v["sd"], v["se"]
                 low, high = v["ci95"] if v["ci95"] is not None else (None, None)
                 row[f"{k} ci95 low"], row[f"{k} ci95 high"] = low, high
             else:
