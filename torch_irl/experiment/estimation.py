@@ -109,31 +109,21 @@ def _bootstrap_table(
     if failures:
         note += f"; {len(failures)} could not be fitted (the first: {failures[0]})"
     choices = result.choices
+    common: dict[str, Any] = {
+        "names": result.parameter_names,
+        "estimates": result.theta.detach().clone(),
+        "method": "bootstrap",
+        "level": level,
+        "n_observations": choices.n_observations,
+        "n_units": choices.n_units,
+        "log_likelihood": float(result.log_likelihood),
+        "note": note,
+    }
     if len(draws) < 2:
-        return EstimateTable(
-            names=result.parameter_names,
-            estimates=result.theta.detach().clone(),
-            std_errors=None,
-            method="bootstrap",
-            level=level,
-            n_observations=choices.n_observations,
-            n_units=choices.n_units,
-            log_likelihood=float(result.log_likelihood),
-            note=note,
-        )
+        return EstimateTable(std_errors=None, **common)
     spread = draws.std(0, unbiased=True)
-    return EstimateTable(
-        names=result.parameter_names,
-        estimates=result.theta.detach().clone(),
-        std_errors=spread,
-        method="bootstrap",
-        level=level,
-        n_observations=choices.n_observations,
-        n_units=choices.n_units,
-        log_likelihood=float(result.log_likelihood),
-        covariance=torch.cov(draws.T).reshape(len(spread), len(spread)),
-        note=note,
-    )
+    cov = torch.cov(draws.T).reshape(len(spread), len(spread))
+    return EstimateTable(std_errors=spread, covariance=cov, **common)
 
 
 def _counterfactuals(

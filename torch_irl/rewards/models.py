@@ -9,7 +9,9 @@ from typing import Literal
 import torch
 from torch import nn
 
-__all__ = ["LinearReward", "MLPReward"]
+from torch_irl.mdp import TabularMDP
+
+__all__ = ["LinearReward", "MLPReward", "check_reward_model"]
 
 Activation = Literal["relu", "tanh", "elu", "softplus"]
 _ACTIVATIONS: dict[str, type[nn.Module]] = {
@@ -120,3 +122,22 @@ class MLPReward(nn.Module):
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         _check_features(features, self.n_features)
         return self.net(features).squeeze(-1)
+
+
+def check_reward_model(model: nn.Module, mdp: TabularMDP) -> None:
+    """A reward model's parameters must be in the MDP's dtype and on its device (else the
+    first step fails deep inside a matrix product).
+
+    Raises:
+        TypeError: naming the parameter, its dtype or device and the MDP's.
+    """
+    for name, p in model.named_parameters():
+        if p.is_floating_point() and p.dtype != mdp.dtype:
+            raise TypeError(
+                f"reward_model parameter {name} has dtype {p.dtype} but the MDP and its "
+                f"features have {mdp.dtype}; build the model with dtype={mdp.dtype}"
+            )
+        if p.device != mdp.device:
+            raise TypeError(
+                f"reward_model parameter {name} is on {p.device} but the MDP is on {mdp.device}"
+            )

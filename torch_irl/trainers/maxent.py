@@ -41,6 +41,7 @@ from torch_irl.planning import (
     value_iteration,
 )
 from torch_irl.planning.path_maxent import check_path_mdp
+from torch_irl.rewards import check_reward_model
 from torch_irl.trainers.protocol import Logger, RewardResult, StepBudget, check_arguments
 
 __all__ = [
@@ -222,21 +223,6 @@ class ExpertVisitation:
         )
 
 
-def _check_model(model: nn.Module, mdp: TabularMDP) -> None:
-    """The reward model's parameters must be in the MDP's dtype and on its device (else the
-    first step fails deep inside a matrix product)."""
-    for name, p in model.named_parameters():
-        if p.is_floating_point() and p.dtype != mdp.dtype:
-            raise TypeError(
-                f"reward_model parameter {name} has dtype {p.dtype} but the MDP and its "
-                f"features have {mdp.dtype}; build the model with dtype={mdp.dtype}"
-            )
-        if p.device != mdp.device:
-            raise TypeError(
-                f"reward_model parameter {name} is on {p.device} but the MDP is on {mdp.device}"
-            )
-
-
 class MaxEntResult(RewardResult):
     """What :meth:`MaxEntIRL.fit` returns: ``reward`` (S,) or (S, A), ``policy`` its
     soft-optimal (classic mode: greedy) policy, ``history``, ``converged`` (the visitation gap
@@ -282,7 +268,7 @@ class MaxEntIRL(StepBudget):
         )
         self.config = config if config is not None else MaxEntConfig()
         check_reward_features(features, mdp)
-        _check_model(reward_model, mdp)
+        check_reward_model(reward_model, mdp)
         state_action = features.ndim == 3
         if isinstance(demos, Demonstrations):
             demos = ExpertVisitation.from_demonstrations(demos, mdp, state_action=state_action)

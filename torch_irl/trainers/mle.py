@@ -39,6 +39,7 @@ from torch_irl.fieldtypes import check_field_types
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import soft_value_iteration
 from torch_irl.planning.tangents import log_policy_jacobian
+from torch_irl.rewards import check_reward_model
 from torch_irl.trainers.protocol import Logger, RewardResult, StepBudget, check_arguments
 
 __all__ = [
@@ -293,11 +294,7 @@ class MaximumLikelihoodIRL(StepBudget):
         )
         self.config = config if config is not None else MLEConfig()
         check_reward_features(features, mdp)
-        for name, p in reward_model.named_parameters():
-            if p.dtype != mdp.dtype:
-                raise TypeError(
-                    f"reward model parameter {name} has dtype {p.dtype} but the MDP has {mdp.dtype}"
-                )
+        check_reward_model(reward_model, mdp)
         if isinstance(data, Panel):
             if (data.n_states, data.n_actions) != (mdp.n_states, mdp.n_actions):
                 raise ValueError(
@@ -392,14 +389,29 @@ class MaximumLikelihoodIRL(StepBudget):
         theta = theta.detach()
         with torch.no_grad():
             plan = self._plan(theta, twice=False)
-        # ∂r/∂θ by one Jacobian-vector product per parameter (two reverse passes each).
-        eye = torch.eye(len(theta), dtype=theta.dtype, device=theta.device)
-        columns = [torch.autograd.functional.jvp(self.reward, theta, e)[1] for e in eye]
-        jacobian = torch.stack(columns, dim=-1)
+        jacobian = self._reward_jacobian(theta)
         tangents = log_policy_jacobian(
             self.mdp, plan.log_policy, jacobian, temperature=self.config.temperature
         )
         return _cell_log_policy(tangents, self.choices)
+
+    def _reward_jacobian(self, theta: torch.Tensor) -> torch.Tensor:
+        """(S, A, P) ∂r/∂θ by the double-backward trick: the vector-Jacobian product
+        g(w) = (∂r/∂θ)ᵀw is linear in w, and the gradient in w of its k-th entry is the k-th
+        column (``torch.autograd.functional.jvp`` does the same, but its first call imports
+        sympy: a third of a second)."""
+        leaf = theta.detach().requires_grad_(True)
+        with torch.enable_grad():
+            reward = self.reward(leaf)
+            w = torch.zeros_like(reward, requires_grad=True)
+            (vjp,) = torch.autograd.grad(reward, leaf, w, create_graph=True)
+            columns = [
+                torch.autograd.grad(vjp[k], w, retain_graph=k + 1 < len(vjp))[0]
+                if vjp[k].requires_grad
+                else torch.zeros_like(reward)  # a parameter the reward does not use
+                for k in range(len(vjp))
+            ]
+        return torch.stack(columns, dim=-1).detach()
 
     def _bhhh(self, scores: torch.Tensor) -> torch.Tensor:
         """Σ_i s_i s_iᵀ from the cell scores."""
@@ -412,11 +424,9 @@ class MaximumLikelihoodIRL(StepBudget):
     ) -> tuple[torch.Tensor, str]:
         """The ascent direction and which curvature gave it."""
         if self.config.optimizer == "newton" and hess is not None:
-            try:
-                chol = torch.linalg.cholesky(-hess)
+            chol, info = torch.linalg.cholesky_ex(-hess)
+            if int(info) == 0:  # else not negative definite here: the outer product instead
                 return torch.cholesky_solve(grad[:, None], chol)[:, 0], "newton"
-            except torch.linalg.LinAlgError:
-                pass  # not negative definite here: the outer product of scores instead
         outer = self._bhhh(self._cell_scores(theta))
         scale = float(outer.diagonal().max()) if outer.numel() else 1.0
         eye = torch.eye(len(grad), dtype=grad.dtype)
