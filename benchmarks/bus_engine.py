@@ -35,6 +35,7 @@ own environment (benchmarks/requirements-econirl.txt); then::
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import platform
@@ -521,19 +522,41 @@ def solve_and_gradient(data: dict[str, np.ndarray], budget_s: float = 2.0) -> di
 # The driver
 
 FITS = {"numpy": fit_numpy, "econirl": fit_econirl, "torch_irl": fit_torch_irl}
+# Imported (and timed) before the first fit, so that "cold" is the first fit's compilation
+# (JAX's, Numba's cache load), not the import of the library.
+IMPORTS = {
+    "numpy": [],
+    "econirl": [
+        "jax.numpy",
+        "econirl.core.bellman",
+        "econirl.core.types",
+        "econirl.datasets",
+        "econirl.estimation.nfxp",
+        "econirl.estimators",
+    ],
+    "torch_irl": [
+        "torch",
+        "torch_irl",
+        "torch_irl.data",
+        "torch_irl.envs.bus_engine",
+        "torch_irl.trainers.mle",
+    ],
+}
 
 
 def child(side: str, data_path: str, extras: bool) -> dict[str, Any]:
     """One side in its own process: a cold fit and a warm one (the second in the process)."""
-    if side == "torch_irl":
-        import torch
-
-        torch.set_num_threads(1)
     with np.load(data_path) as f:
         data = {k: f[k] for k in f.files}
+    start = time.perf_counter()
+    for module in IMPORTS[side]:
+        importlib.import_module(module)
+    import_s = time.perf_counter() - start
+    if side == "torch_irl":
+        sys.modules["torch"].set_num_threads(1)
     cold = FITS[side](data)
     warm = FITS[side](data)
-    out: dict[str, Any] = {"cold": cold, "warm": warm}
+    out: dict[str, Any] = {"import_s": import_s, "cold": cold, "warm": warm}
     if extras and side == "torch_irl":
         out["solve_and_gradient"] = solve_and_gradient(data)
     if extras and side == "econirl":
@@ -594,6 +617,7 @@ def summarise(runs: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
                 "fit_cold_rounds_s": cold,
                 "fit_warm_rounds_s": warm,
                 "fit_and_se_s": est.get("fit_and_se_s"),
+                "import_s": statistics.median(r["import_s"] for r in rounds),
             }
         )
         if side == "econirl":
