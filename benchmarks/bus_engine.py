@@ -18,10 +18,14 @@ log-likelihood of the observed choices given p̂.
   standard errors from the inverse Hessian and BHHH
   (the outer product of the per-observation scores). Before it reports, it checks its
   fixed point against plain value iteration and its gradient against finite differences.
-- ``econirl``: econirl 0.1.1's ``NFXPEstimator`` (JAX; BHHH outer loop, SA-then-NK inner
-  loop, its defaults) given the same panel and the same transition matrices (built from
-  the pooled p̂; econirl's own first stage counts keep increments only).
-- ``torch_irl``: ``MaximumLikelihoodIRL`` on ``torch_irl.envs.bus_engine``.
+- ``econirl``: econirl 0.1.1's ``NFXPEstimator`` (JAX; its defaults: BHHH outer loop
+  stopped at gᵀH⁻¹g < 1e-6, SA-then-NK inner loop, standard errors from a numerical
+  Hessian) given the same panel and the transition matrices of the same pooled p̂; in the
+  first round also with outer_tol = 1e-12, and its DataFrame front door ``NFXP`` with its
+  own first stage (keep increments only) as a user would call it.
+- ``torch_irl``: ``MaximumLikelihoodIRL`` (its defaults: Newton's method on L) on
+  ``torch_irl.envs.bus_engine`` with ``estimate_increments``; in the first round also the
+  90-state soft solve + gradient at β = 0.9999 on its own.
 
 Each side runs in a process of its own with one thread (OMP, OpenBLAS, MKL, Numba, XLA),
 the sides alternating over ``--rounds`` rounds; a process fits twice: "cold" is its first
@@ -29,7 +33,9 @@ fit (with JAX's compilation, or Numba's cache load), "warm" its second. econirl 
 own environment (benchmarks/requirements-econirl.txt); then::
 
     python benchmarks/bus_engine.py --econirl-python .venv-econirl/bin/python \\
-        --json docs/bus_engine_benchmark.json
+        --panels 37x117 100x120 --json docs/bus_engine_benchmark.json
+
+(``--panels``: N×T panels, by default 37 × 117, about Rust's group 4.)
 """
 
 from __future__ import annotations
@@ -439,13 +445,18 @@ def fit_econirl_front_door(data: dict[str, np.ndarray]) -> dict[str, Any]:
 
 
 def fit_torch_irl(data: dict[str, np.ndarray]) -> dict[str, Any]:
-    """``MaximumLikelihoodIRL`` (its defaults: Newton's method on L, the inner fixed point by
-    ``solver="auto"``) on the panel, with ``estimate_increments`` as the first stage."""
+    """``MaximumLikelihoodIRL`` with its defaults (Newton's method on L with a line search,
+    the inner fixed point by ``solver="auto"``, Newton's here) on the panel, with
+    ``estimate_increments`` as the first stage; its result holds the exact Hessian and the
+    per-observation scores, which ``torch_irl.inference.covariance`` turns into the Hessian
+    and BHHH standard errors."""
     import torch
 
-    from torch_irl import LinearReward
     from torch_irl.data import Panel
-    from torch_irl.envs.bus_engine import bus_engine, estimate_increments
+    from torch_irl.envs import bus_engine
+    from torch_irl.envs.bus_engine import estimate_increments
+    from torch_irl.inference import covariance
+    from torch_irl.rewards import LinearReward
     from torch_irl.trainers.mle import MaximumLikelihoodIRL
 
     start = time.perf_counter()
@@ -464,16 +475,13 @@ def fit_torch_irl(data: dict[str, np.ndarray]) -> dict[str, Any]:
     fit_s = time.perf_counter() - start
     if not result.converged:
         raise RuntimeError(f"torch_irl: {result.status}")
-    se_hessian = torch.linalg.inv(-result.hessian).diagonal().sqrt()
-    counts = result.choices.counts.to(torch.float64)
-    outer = (result.cell_scores * counts[:, None]).T @ result.cell_scores
-    se_bhhh = torch.linalg.inv(outer).diagonal().sqrt()
+    se = {m: covariance(result, m).diagonal().sqrt().tolist() for m in ("hessian", "bhhh")}
     return {
         "theta": result.theta.tolist(),
         "p": first.increments.tolist(),
         "log_likelihood": result.log_likelihood,
-        "se_hessian": se_hessian.tolist(),
-        "se_bhhh": se_bhhh.tolist(),
+        "se_hessian": se["hessian"],
+        "se_bhhh": se["bhhh"],
         "iterations": result.n_steps,
         "status": result.status,
         "fit_s": fit_s,
@@ -489,7 +497,7 @@ def solve_and_gradient(data: dict[str, np.ndarray], budget_s: float = 2.0) -> di
     import torch
 
     from torch_irl import soft_value_iteration
-    from torch_irl.envs.bus_engine import bus_engine
+    from torch_irl.envs import bus_engine
 
     world = bus_engine(N_STATES, discount=DISCOUNT)
     state = torch.as_tensor(data["state"])
@@ -539,6 +547,8 @@ IMPORTS = {
         "torch_irl",
         "torch_irl.data",
         "torch_irl.envs.bus_engine",
+        "torch_irl.inference",
+        "torch_irl.rewards",
         "torch_irl.trainers.mle",
     ],
 }
@@ -616,7 +626,10 @@ def summarise(runs: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
                 "fit_warm_s": statistics.median(warm),
                 "fit_cold_rounds_s": cold,
                 "fit_warm_rounds_s": warm,
-                "fit_and_se_s": est.get("fit_and_se_s"),
+                # warm, with the standard errors (econirl: one fit, after the warm ones)
+                "fit_and_se_s": est["fit_and_se_s"]
+                if side == "econirl"
+                else statistics.median(r["warm"]["fit_and_se_s"] for r in rounds),
                 "import_s": statistics.median(r["import_s"] for r in rounds),
             }
         )
@@ -654,8 +667,8 @@ def seconds(value: float | None) -> str:
 def table(rows: list[dict[str, Any]], reference: str) -> str:
     lines = [
         "| implementation | θ̂₁ | R̂C | log L | SE θ₁, RC: Hessian | BHHH | iterations "
-        f"| fit, cold | fit, warm | max Δθ vs {reference} |",
-        "|---|---:|---:|---:|---|---|---:|---:|---:|---:|",
+        f"| fit, cold | fit, warm | fit + SEs | max Δθ vs {reference} |",
+        "|---|---:|---:|---:|---|---|---:|---:|---:|---:|---:|",
     ]
     for row in rows:
         se = row.get("se_hessian") or row.get("se_robust")
@@ -663,43 +676,27 @@ def table(rows: list[dict[str, Any]], reference: str) -> str:
             f"| {row['implementation']} | {row['theta'][0]:.6f} | {row['theta'][1]:.6f} | "
             f"{row['log_likelihood']:.6f} | {pair(se)} | {pair(row.get('se_bhhh'))} | "
             f"{row['iterations']} | {seconds(row.get('fit_cold_s', row.get('fit_s')))} | "
-            f"{seconds(row.get('fit_warm_s'))} | {row['max_theta_difference']:.1e} |"
+            f"{seconds(row.get('fit_warm_s'))} | {seconds(row.get('fit_and_se_s'))} | "
+            f"{row['max_theta_difference']:.1e} |"
         )
     return "\n".join(lines)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--buses", type=int, default=37)
-    parser.add_argument("--months", type=int, default=117)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--sides", nargs="+", default=list(FITS), choices=list(FITS))
-    parser.add_argument("--econirl-python", default=".venv-econirl/bin/python")
-    parser.add_argument("--json", help="write the results here")
-    parser.add_argument("--child", choices=list(FITS), help=argparse.SUPPRESS)
-    parser.add_argument("--data", help=argparse.SUPPRESS)
-    parser.add_argument("--extras", action="store_true", help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    if args.child:
-        print(json.dumps(child(args.child, args.data, args.extras)))
-        return
-    pythons = {"numpy": sys.executable, "torch_irl": sys.executable}
-    pythons["econirl"] = args.econirl_python
-    packages = {
-        "numpy": ["numpy", "scipy"],
-        "torch_irl": ["torch", "torch_irl"],
-        "econirl": ["econirl", "jax", "jaxlib", "optimistix", "numpy", "scipy"],
-    }
-    found = {side: versions(pythons[side], packages[side]) for side in args.sides}
-    for side, vs in found.items():
-        print(f"{side}: " + ", ".join(f"{p} {v}" for p, v in vs.items()))
-    checks = check_reference()
-    print("reference checks:", ", ".join(f"{k} {v:.1e}" for k, v in checks.items()))
-    data = simulate(args.buses, args.months, args.seed)
+def panel_size(text: str) -> tuple[int, int]:
+    buses, _, months = text.partition("x")
+    if not (buses.isdigit() and months.isdigit()):
+        raise argparse.ArgumentTypeError(f"a panel is BUSESxMONTHS (e.g. 37x117), got {text!r}")
+    return int(buses), int(months)
+
+
+def run_panel(
+    buses: int, months: int, args: argparse.Namespace, pythons: dict[str, str]
+) -> dict[str, Any]:
+    """Every side on one simulated panel, ``args.rounds`` alternating rounds."""
+    data = simulate(buses, months, args.seed)
     n_obs = len(data["state"])
     print(
-        f"{args.buses} buses × {args.months} months = {n_obs} observations, "
+        f"\n{buses} buses × {months} months = {n_obs} observations, "
         f"{int(data['action'].sum())} replacements, highest bin {int(data['state'].max())}"
     )
     load = [os.getloadavg()[0]]
@@ -735,6 +732,52 @@ def main() -> None:
             f"({solve['calls']} calls)"
         )
     print(f"load average (1 min) over the rounds: {', '.join(f'{v:.1f}' for v in load)}")
+    return {
+        "buses": buses,
+        "months": months,
+        "seed": args.seed,
+        "observations": n_obs,
+        "replacements": int(data["action"].sum()),
+        "rounds": args.rounds,
+        "load_average_1min": load,
+        "rows": rows,
+        "solve_and_gradient": solve,
+        "runs": runs,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--panels", nargs="+", type=panel_size, default=[(37, 117)], help="BUSESxMONTHS"
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--sides", nargs="+", default=list(FITS), choices=list(FITS))
+    parser.add_argument("--econirl-python", default=".venv-econirl/bin/python")
+    parser.add_argument("--json", help="write the results here")
+    parser.add_argument("--child", choices=list(FITS), help=argparse.SUPPRESS)
+    parser.add_argument("--data", help=argparse.SUPPRESS)
+    parser.add_argument("--extras", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(child(args.child, args.data, args.extras)))
+        return
+    pythons = {"numpy": sys.executable, "torch_irl": sys.executable}
+    pythons["econirl"] = args.econirl_python
+    packages = {
+        "numpy": ["numpy", "scipy"],
+        "torch_irl": ["torch", "torch_irl"],
+        "econirl": ["econirl", "jax", "jaxlib", "optimistix", "numpy", "scipy"],
+    }
+    found = {side: versions(pythons[side], packages[side]) for side in args.sides}
+    for side, vs in found.items():
+        print(f"{side}: " + ", ".join(f"{p} {v}" for p, v in vs.items()))
+    checks = check_reference()
+    print("reference checks:", ", ".join(f"{k} {v:.1e}" for k, v in checks.items()))
+    panels = [run_panel(buses, months, args, pythons) for buses, months in args.panels]
     if args.json:
         out = {
             "model": {
@@ -744,24 +787,14 @@ def main() -> None:
                 "p_true": P_TRUE,
                 "theta_start": THETA_START,
             },
-            "panel": {
-                "buses": args.buses,
-                "months": args.months,
-                "seed": args.seed,
-                "observations": n_obs,
-                "replacements": int(data["action"].sum()),
-            },
             "machine": {
                 "platform": platform.platform(),
                 "cpus": os.cpu_count(),
                 "threads_per_side": 1,
-                "load_average_1min": load,
             },
             "versions": found,
             "reference_checks": checks,
-            "rows": rows,
-            "solve_and_gradient": solve,
-            "rounds": runs,
+            "panels": panels,
         }
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
 
