@@ -4,6 +4,7 @@ bootstrap, and every bad panel file as one line with exit 2."""
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -55,6 +56,15 @@ def test_the_shipped_config_writes_estimates_and_reads_its_own_panel_back(tmp_pa
     # A higher replacement cost, fewer replacements.
     assert counter[0]["rate_1"] > counter[1]["rate_1"] > counter[2]["rate_1"]
     assert (run / "counterfactual_RC.png").is_file() and (run / "panel.csv").is_file()
+    # The first stage: the increments against counts of the panel's transitions made here.
+    first = (run / "transitions.csv").read_text().splitlines()
+    assert first[0] == "increment,probability,std_error,count"
+    rows_csv = [line.split(",") for line in (run / "panel.csv").read_text().splitlines()[1:]]
+    counts = [0, 0, 0]
+    for (u, _, x, a), (u2, _, x2, _) in itertools.pairwise(rows_csv):
+        if u == u2 and int(x2) < 39:  # (nothing reaches the top bin, 39, here)
+            counts[int(x2) - (0 if a == "1" else int(x))] += 1
+    assert [int(line.split(",")[3]) for line in first[1:]] == counts
     code, again = _run(tmp_path, "from_file", "--set", f"data.path={run / 'panel.csv'}")
     assert code == 0
     reread = json.loads((again / "metrics.json").read_text())

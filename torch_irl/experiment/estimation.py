@@ -1,6 +1,7 @@
 """The estimation outputs of a run whose trainer yields an estimate (the ``mle`` trainer):
-the estimate tables (``estimates.csv``, ``estimates.json``), the bootstrap over units, and
-the counterfactuals (``counterfactuals.csv``, ``counterfactuals.json`` and a figure).
+the estimate tables (``estimates.csv``, ``estimates.json``), the first stage
+(``transitions.csv``), the bootstrap over units, and the counterfactuals
+(``counterfactuals.csv``, ``counterfactuals.json`` and a figure).
 docs/algorithms/maximum_likelihood.md documents the files."""
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from torch_irl.inference import (
 from torch_irl.mdp import TabularMDP
 from torch_irl.plots import interval_curve
 
-__all__ = ["Estimation", "estimation"]
+__all__ = ["Estimation", "estimation", "transitions_csv"]
 
 
 @dataclass(frozen=True)
@@ -45,12 +46,15 @@ class Estimation:
         counterfactuals: one row per counterfactual (the ``counterfactuals.csv`` columns).
         figures: named RGB images (the counterfactual curve).
         warnings: what makes the estimates doubtful (a parameter not identified, ...).
+        transitions: the first stage's estimates as ``transitions.csv`` text (None where the
+            transitions were not estimated).
     """
 
     tables: list[EstimateTable]
     counterfactuals: list[dict[str, Any]] = field(default_factory=list)
     figures: dict[str, np.ndarray] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    transitions: str | None = None
 
     def summary(self) -> dict[str, Any]:
         """The part of ``metrics.json``: the tables as data and the printed table."""
@@ -70,9 +74,11 @@ class Estimation:
         return out
 
     def write(self, run_dir: Path) -> None:
-        """``estimates.csv``/``.json`` and, where there are some, ``counterfactuals.csv``/``.json``
-        (atomically)."""
+        """``estimates.csv``/``.json``, ``transitions.csv`` (the first stage, for panel data)
+        and, where there are some, ``counterfactuals.csv``/``.json`` (atomically)."""
         write_tables(run_dir, self.tables)
+        if self.transitions is not None:
+            atomic_write_text(run_dir / "transitions.csv", self.transitions)
         if self.counterfactuals:
             columns = list(self.counterfactuals[0])
             buffer = io.StringIO()
@@ -83,6 +89,36 @@ class Estimation:
             atomic_write_text(run_dir / "counterfactuals.csv", buffer.getvalue())
             text = json.dumps({"counterfactuals": self.counterfactuals}, indent=1) + "\n"
             atomic_write_text(run_dir / "counterfactuals.json", text)
+
+
+def transitions_csv(estimate: Any) -> str:
+    """The first stage as CSV: the bus engine's increments (``increment, probability,
+    std_error, count``) or, for the frequency estimator, every stored cell (``state,
+    action, next_state, probability, std_error, count``)."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    if hasattr(estimate, "increments"):
+        writer.writerow(["increment", "probability", "std_error", "count"])
+        for j, (p, se, n) in enumerate(
+            zip(estimate.increments, estimate.std_errors, estimate.counts, strict=True)
+        ):
+            writer.writerow([j, float(p), float(se), int(n)])
+        return buffer.getvalue()
+    writer.writerow(["state", "action", "next_state", "probability", "std_error", "count"])
+    mdp = estimate.mdp
+    live = (mdp.prob > 0).nonzero().tolist()
+    for s, a, k in live:
+        writer.writerow(
+            [
+                s,
+                a,
+                int(mdp.next_state[s, a, k]),
+                float(mdp.prob[s, a, k]),
+                float(estimate.std_errors[s, a, k]),
+                int(estimate.counts[s, a, k]),
+            ]
+        )
+    return buffer.getvalue()
 
 
 def _bootstrap_table(
@@ -237,4 +273,5 @@ def estimation(setup: Setup, result: Any) -> Estimation | None:
         except (NotIdentified, ValueError):
             cov = None  # the counterfactuals come without intervals; the warning says why
         rows, figures = _counterfactuals(setup, result, cov)
-    return Estimation(tables, rows, figures, tuple(warnings))
+    first = None if setup.transitions is None else transitions_csv(setup.transitions)
+    return Estimation(tables, rows, figures, tuple(warnings), first)

@@ -67,6 +67,7 @@ WRITTEN = (
     "counterfactuals.csv",
     "counterfactuals.json",
     "panel.csv",
+    "transitions.csv",
     "demos_*.npz",
     "tensorboard",
     "*.pt",
