@@ -266,10 +266,9 @@ class MaximumLikelihoodIRL(StepBudget):
 
     Raises:
         TypeError: an argument of the wrong type, or a model or features of another dtype.
-        ValueError: features of the wrong shape, data outside the MDP, no observations, a
-            state whose every observation takes one action in a model that can fit it
-            exactly is allowed, but data in which *all* choices are one action are refused
-            (the likelihood grows without bound).
+        ValueError: features of the wrong shape, data outside the MDP or taking an action
+            not allowed where it was taken, no observations, or observations that all take
+            one action (the likelihood then grows without bound).
     """
 
     def __init__(
