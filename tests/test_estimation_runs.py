@@ -105,6 +105,15 @@ def test_unobserved_pairs_are_refused_by_the_frequency_estimator(tmp_path, capsy
     code, _ = _run(tmp_path, "run", "--set", "data.transitions=frequency")
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "never observed" in err, err
+    # Filled as asked: never silently.
+    code, run = _run(
+        tmp_path, "filled", "--set", "data.transitions=frequency", "--set", "data.unobserved=stay"
+    )
+    assert code == 0
+    warnings = json.loads((run / "metrics.json").read_text())["warnings"]
+    assert any("never observed" in w and "(stay)" in w for w in warnings), warnings
+    header = (run / "transitions.csv").read_text().splitlines()[0]
+    assert header == "state,action,next_state,probability,std_error,count"
 
 
 def test_counterfactual_against_a_dense_computation_and_the_delta_method():

@@ -274,4 +274,11 @@ def estimation(setup: Setup, result: Any) -> Estimation | None:
             cov = None  # the counterfactuals come without intervals; the warning says why
         rows, figures = _counterfactuals(setup, result, cov)
     first = None if setup.transitions is None else transitions_csv(setup.transitions)
+    unobserved = getattr(setup.transitions, "unobserved", None)
+    if unobserved is not None and len(unobserved):  # filled as data.unobserved says
+        warnings.append(
+            f"{len(unobserved)} (state, action) pairs were never observed in the panel; their "
+            f"transitions were filled ({setup.transitions.fill}), not estimated "
+            "(transitions.csv lists the estimated cells)"
+        )
     return Estimation(tables, rows, figures, tuple(warnings), first)
