@@ -180,4 +180,6 @@ def test_the_shipped_sweeps_are_valid():
     for path in sorted((ROOT / "configs" / "sweeps").glob("*.yaml")):
         spec = load_sweep(path)
         trials = spec.trials()
-        assert len(trials) == len(spec.points()) * len(spec.seeds) and spec.figure.x
+        assert len(trials) == len(spec.points()) * len(spec.seeds)
+        if spec.points() != [{}]:  # a sweep over a grid draws its figure (a bootstrap has none)
+            assert spec.figure.x, path
