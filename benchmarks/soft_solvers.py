@@ -10,7 +10,9 @@ Sections (``--sections``, all by default but ``large``):
   the measurements behind ``solver="auto"``'s dense rule;
 - ``sparse``: Newton's sparse LU against Anderson on gridworlds of 10⁴ and 10⁵ states and
   a random MDP of 10⁴, behind its sparse rule (``large``: a 10⁶-state gridworld at
-  γ = 0.99 and 0.999, which takes an hour);
+  γ = 0.99 and 0.999, which takes an hour; ``large_newton``: the same grid at γ = 0.99, 0.999
+  and 0.9999 by Newton's method alone, some ten minutes: at 0.9999 Anderson would take
+  hours and plain sweeps, some 230,000 of them, a day);
 - ``krylov`` (not by default): one Newton system solved by the sparse LU and by GMRES with
   an incomplete-LU preconditioner, on the 10⁴-state grid and a random table.
 
@@ -223,7 +225,7 @@ def main() -> None:
     parser.add_argument(
         "--sections",
         default="bus,grid,crossover,sparse",
-        help="bus,grid,crossover,sparse,large,krylov",
+        help="bus,grid,crossover,sparse,large,large_newton,krylov",
     )
     parser.add_argument("--json", help="write the results here (updating its sections)")
     args = parser.parse_args()
@@ -284,26 +286,31 @@ def main() -> None:
                         max_iters=1_000_000,
                     )
         results["crossover"] = rows
-    if "sparse" in sections or "large" in sections:
+    if {"sparse", "large", "large_newton"} & set(sections):
         print("\nsparse Newton against Anderson: solve + gradient")
         header(["MDP", "S", "γ"])
         both, newton_only = ["newton", "anderson"], ["newton"]
         # (Anderson where it takes minutes rather than hours; never a sparse LU of a random
         # table, which fills in to dense: see the crossover section.)
-        cases: list[tuple[str, int, float, list[str]]] = []
+        cases: list[tuple[str, int, float, list[str], str]] = []
         if "sparse" in sections:
-            cases += [("grid", 100, g, both) for g in (0.99, 0.999, 0.9999)]
-            cases += [("grid", 316, 0.99, both), ("grid", 316, 0.999, both)]
-            cases += [("grid", 316, 0.9999, newton_only)]
-            cases += [("chain", 10_000, g, both) for g in (0.99, 0.999, 0.9999)]
-            cases += [("random", 10_000, g, ["anderson"]) for g in (0.99, 0.999, 0.9999)]
+            cases += [("grid", 100, g, both, "sparse") for g in (0.99, 0.999, 0.9999)]
+            cases += [("grid", 316, g, both, "sparse") for g in (0.99, 0.999)]
+            cases += [("grid", 316, 0.9999, newton_only, "sparse")]
+            cases += [("chain", 10_000, g, both, "sparse") for g in (0.99, 0.999, 0.9999)]
+            cases += [("random", 10_000, g, ["anderson"], "sparse") for g in (0.99, 0.999, 0.9999)]
         if "large" in sections:
-            cases += [("grid", 1000, 0.99, both), ("grid", 1000, 0.999, both)]
-        rows = []
-        for kind, size, discount, solvers in cases:
+            cases += [("grid", 1000, g, both, "large") for g in (0.99, 0.999)]
+        if "large_newton" in sections:
+            cases += [("grid", 1000, g, newton_only, "large_newton") for g in (0.99, 0.999, 0.9999)]
+        # (each section under its own key, so that a run of one keeps the others' rows)
+        for section in ("sparse", "large", "large_newton"):
+            if section in sections:
+                results[section] = []
+        for kind, size, discount, solvers, section in cases:
             build = {"grid": grid_mdp, "chain": bus_engine, "random": random_table}[kind]
             mdp, reward = build(size, discount) if kind != "chain" else build(discount, size)
-            rows += compare(
+            results[section] += compare(
                 {"mdp": kind, "n_states": mdp.n_states, "discount": discount},
                 mdp,
                 reward,
@@ -311,7 +318,6 @@ def main() -> None:
                 budget=args.budget,
                 max_iters=1_000_000,
             )
-        results["sparse"] = rows
     if "krylov" in sections:
         print("\none Newton system (I − γP_π)x = 1, uniform π: sparse LU against GMRES + ILU")
         print("| MDP | S | γ | method | seconds | iterations | residual |")

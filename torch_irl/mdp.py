@@ -111,6 +111,7 @@ class TabularMDP:
     #: Whether any state is terminal / any action disallowed (the ops skip no-op masks).
     has_terminal: bool
     has_disallowed: bool
+    _decides: torch.Tensor
 
     def __init__(
         self,
@@ -239,6 +240,7 @@ class TabularMDP:
         # Read on every sweep; computed once so that the ops skip masks that change nothing.
         self.has_terminal = bool(self.terminal.any())
         self.has_disallowed = not bool(self.allowed.all())
+        self._decides = self.allowed & ~self.terminal[:, None]
 
     # ----------------------------------------------------------------------------- shape
     @property
@@ -268,8 +270,8 @@ class TabularMDP:
 
     @property
     def decides(self) -> torch.Tensor:
-        """(S, A) bool: the action is allowed and the state is not terminal."""
-        return self.allowed & ~self.terminal[:, None]
+        """(S, A) bool: the action is allowed and the state is not terminal (computed once)."""
+        return self._decides
 
     def __repr__(self) -> str:
         return (

@@ -378,11 +378,16 @@ def test_module_warm_start_needs_fewer_steps_and_matches_a_cold_start():
 
 
 def test_auto_picks_newton_at_high_discount_and_keeps_the_sweeps_elsewhere():
+    # Up to 256 states at any discount below 1; above, the sweeps below γ = 0.99.
     m, _ = bus_engine(0.95)
-    assert choose_solver(to_tabular(m)) == "sweeps"
+    assert choose_solver(to_tabular(m)) == "newton"
     info: dict = {}
     soft_value_iteration(to_tabular(m), torch.tensor(m.r), info=info)
-    assert info["solver"] == "sweeps"
+    assert info["solver"] == "newton"
+    assert choose_solver(gridworld(16, discount=0.9).mdp) == "newton"  # 256 states
+    assert choose_solver(gridworld(17, discount=0.98).mdp) == "sweeps"  # 289, local
+    assert choose_solver(gridworld(17, discount=0.99).mdp) == "newton"
+    assert choose_solver(random_mdp(256, 4, 5, discount=0.5).mdp) == "newton"
     m99, _ = bus_engine(0.99)
     assert choose_solver(to_tabular(m99)) == "newton"
     assert choose_solver(to_tabular(m99), "sweeps") == "sweeps"

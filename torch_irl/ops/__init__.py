@@ -14,7 +14,10 @@ are what the package calls; each asks :func:`use_compiled` once and runs one of 
   of Ziebart et al. (2008);
 - ``log_softmax`` and ``log_softmax_backward`` (log π from Q, and its vector-Jacobian
   product), ``anderson_differences`` (the vector work of an Anderson-accelerated step);
-- ``check_policy`` (``TabularMDP.check_policy`` with its row checks in one compiled pass).
+- ``check_policy`` (``TabularMDP.check_policy`` with its row checks in one compiled pass);
+- ``dense_soft_newton``: Newton's method on a small discounted soft Bellman equation in one
+  compiled call. It has no torch twin: its definition is the loop of
+  ``torch_irl.planning.newton.soft_newton``, which runs where this returns None.
 
 The rule (:func:`use_compiled`): an op runs compiled when the compiled backend is active
 (Numba installed, ``TORCH_IRL_KERNELS=torch`` not set in the environment, not overridden by
@@ -37,11 +40,13 @@ import torch
 
 from torch_irl.mdp import PROB_ATOL, TabularMDP
 from torch_irl.ops import compiled, reference
+from torch_irl.ops.compiled import DenseNewton
 from torch_irl.ops.compiled.layout import fits
 from torch_irl.ops.reference import q_values, soft_values
 
 __all__ = [
     "ANDERSON_MIN_STATES",
+    "NEWTON_COMPILED_MAX_STATES",
     "ROW_KERNEL_MAX_WIDTH",
     "Backend",
     "OccupancyStep",
@@ -50,6 +55,7 @@ __all__ = [
     "backend",
     "backward_induction",
     "check_policy",
+    "dense_soft_newton",
     "expected_next",
     "finite_occupancy",
     "log_softmax",
@@ -68,6 +74,9 @@ Backend = Literal["reference", "compiled"]
 #: Anderson's vector work runs compiled from this many states on; below, the compiled
 #: call's fixed cost exceeds the torch ops' (docs/performance.md).
 ANDERSON_MIN_STATES = 2**14
+#: ``dense_soft_newton`` runs compiled up to this many states: there its LU, written out,
+#: costs less than the calls of the Python loop with LAPACK's (docs/performance.md).
+NEWTON_COMPILED_MAX_STATES = 128
 #: The log-softmax row kernels serve a last axis (actions) of at most this length.
 ROW_KERNEL_MAX_WIDTH = 64
 
@@ -292,3 +301,31 @@ def check_policy(mdp: TabularMDP, policy: torch.Tensor) -> torch.Tensor:
         return use_compiled(p, autograd=False) and compiled.valid_policy(mdp, p, PROB_ATOL)
 
     return mdp.check_policy(policy, valid_rows=valid_rows)
+
+
+def dense_soft_newton(
+    mdp: TabularMDP,
+    reward: torch.Tensor,
+    values: torch.Tensor,
+    temperature: float,
+    tol: float,
+    max_iters: int,
+    max_steps: int,
+    patience: int,
+) -> DenseNewton | None:
+    """Newton's method (soft policy iteration) on V = T(V) in one compiled call, from (S,)
+    ``values`` under an (S, A) reward, with the LU factors at the returned policy for the
+    adjoint solve; None where the rule runs the reference instead, the loop of
+    ``torch_irl.planning.newton.soft_newton`` (the definition; same iterates and stopping
+    rule): a discount of 1, another dtype than float64, more than
+    :data:`NEWTON_COMPILED_MAX_STATES` states, or :func:`use_compiled` saying no."""
+    if (
+        mdp.discount >= 1
+        or mdp.dtype != torch.float64
+        or mdp.n_states > NEWTON_COMPILED_MAX_STATES
+        or not use_compiled(reward, values, mdp=mdp, autograd=False)
+    ):
+        return None
+    return compiled.dense_soft_newton(
+        mdp, reward, values, temperature, tol, max_iters, max_steps, patience
+    )

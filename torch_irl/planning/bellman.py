@@ -154,6 +154,16 @@ class Stopping:
         self._stalled = self._stalled + 1 if delta <= 8 * self.eps * scale else 0
         if self._stalled < self.patience:
             return False
+        self.warn_resolution(delta, scale, rho, stacklevel=5)
+        return self._set(False)
+
+    def warn_resolution(
+        self, delta: float, scale: float, rho: float | None, *, stacklevel: int = 4
+    ) -> None:
+        """The warning of a solve stopped at the dtype's resolution (by :meth:`observe`, or
+        by a compiled loop that applies this rule itself), at the step norm ``delta`` of
+        iterates of size ``scale`` (≥ 1) and contraction ``rho``."""
+        self.converged = False
         reached = (
             "" if rho is None else f" (a relative error near {rho / (1 - rho) * delta / scale:.1e})"
         )
@@ -164,9 +174,8 @@ class Stopping:
             f"{self.dtype} resolves ({self.eps:.1e}); use "
             f"{'float64 or ' if self.dtype == 'float32' else ''}a larger tol",
             RuntimeWarning,
-            stacklevel=4,
+            stacklevel=stacklevel,
         )
-        return self._set(False)
 
     def _rate(self) -> float | None:
         """ρ: the discount, or for γ = 1 the estimate from the last steps (None if unknown
@@ -246,4 +255,4 @@ def initial_values(mdp: TabularMDP, values: torch.Tensor | None) -> torch.Tensor
     if not bool(torch.isfinite(values).all()):
         raise ValueError("values (warm start) must be finite")
     v = values.detach().to(device=mdp.device, dtype=mdp.dtype)
-    return torch.where(mdp.terminal, torch.zeros_like(v), v)
+    return torch.where(mdp.terminal, torch.zeros_like(v), v) if mdp.has_terminal else v

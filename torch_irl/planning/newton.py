@@ -167,6 +167,16 @@ class PolicySystem:
             some state).
     """
 
+    @classmethod
+    def from_factors(cls, lu: np.ndarray, pivots: np.ndarray) -> PolicySystem:
+        """A dense system from LU factors already made, in LAPACK's layout (``lu``
+        column-major, ``pivots`` 0-based, as ``scipy.linalg.lapack.dgetrf`` returns them):
+        those of ``torch_irl.ops.dense_soft_newton``."""
+        system = cls.__new__(cls)
+        system.dense, system.n_states, system._order = True, len(pivots), None
+        system._lu = (lu, pivots)
+        return system
+
     def __init__(self, mdp: TabularMDP, policy: np.ndarray, *, dense: bool) -> None:
         pattern = _pattern(mdp, dense)
         n = mdp.n_states
@@ -351,6 +361,12 @@ def soft_newton(
         raise ValueError(f"sweeps must be an int >= 0, got {sweeps!r}")
     reward = reward.detach().contiguous()
     rule = Stopping(mdp, tol, what="soft value iteration (Newton)", patience=NEWTON_PATIENCE)
+    if dense and sweeps == 0:
+        fast = ops.dense_soft_newton(
+            mdp, reward, values, temperature, tol, max_iters, NEWTON_MAX_STEPS, NEWTON_PATIENCE
+        )
+        if fast is not None:
+            return _compiled_solution(mdp, fast, rule)
     v = values
     n = min(sweeps, max_iters - 1)  # (the last backup is a check)
     for _ in range(n):
@@ -387,6 +403,28 @@ def soft_newton(
         v = v + torch.from_numpy(correction).to(device=v.device, dtype=v.dtype)
     converged = rule.converged and not failed
     return NewtonSolution(image, q, log_pi, n, steps, converged, failed, system, dense)
+
+
+def _compiled_solution(mdp: TabularMDP, fast: ops.DenseNewton, rule: Stopping) -> NewtonSolution:
+    """The :class:`NewtonSolution` of ``ops.dense_soft_newton``'s loop (the warning of a
+    solve stopped at the resolution is the rule's)."""
+    if fast.status == "stalled":
+        rule.warn_resolution(fast.delta, max(1.0, fast.size), mdp.discount, stacklevel=5)
+    failed = fast.status == "failed"
+    system = None
+    if fast.lu is not None and fast.pivots is not None:
+        system = PolicySystem.from_factors(fast.lu, fast.pivots)
+    return NewtonSolution(
+        fast.values,
+        fast.q_values,
+        fast.log_policy,
+        fast.n_iters,
+        fast.newton_steps,
+        fast.status == "converged",
+        failed,
+        system,
+        True,
+    )
 
 
 def check_solver_options(tol: float, max_iters: int) -> None:

@@ -69,12 +69,13 @@ __all__ = [
 Gradient = Literal["implicit", "unrolled"]
 Solver = Literal["auto", "sweeps", "newton"]
 
-#: ``solver="auto"`` uses Newton's method from this discount on (below it, the sweeps:
-#: results at moderate discounts stay those of earlier releases) ...
-NEWTON_MIN_DISCOUNT = 0.99
-#: ... up to this many states whatever the table (a dense LU), ...
+#: ``solver="auto"`` uses Newton's method at any discount γ < 1 up to this many states
+#: whatever the table (a dense LU: 5 steps cost less than the sweeps' 20-100 there), ...
 NEWTON_ALWAYS_MAX_STATES = 256
-#: ... and for a local table (``local_table``: a sparse LU with little fill) up to this many
+#: ... and above, from this discount on (below it, the sweeps: results at moderate
+#: discounts stay those of earlier releases) ...
+NEWTON_MIN_DISCOUNT = 0.99
+#: ... for a local table (``local_table``: a sparse LU with little fill) up to this many
 #: states, ...
 NEWTON_SPARSE_MAX_STATES = 100_000
 #: ... or any number of states from this discount on.
@@ -85,15 +86,15 @@ def choose_solver(mdp: TabularMDP, solver: Solver = "auto") -> Literal["sweeps",
     """The solver that ``soft_value_iteration(..., solver=solver)`` runs on this MDP.
 
     ``"auto"``, from measurements (benchmarks/soft_solvers.py, docs/performance.md): for a
-    discount 0.99 ≤ γ < 1, Newton's method up to ``NEWTON_ALWAYS_MAX_STATES`` (256) states
-    (a dense LU costs less than the sweeps there), and for a local table (``local_table``:
-    a grid, a chain, whose sparse LU fills in little and whose sweeps converge slowly) up to
-    ``NEWTON_SPARSE_MAX_STATES`` (10⁵) states, or any number from γ ≥
-    ``NEWTON_SPARSE_MIN_DISCOUNT`` (0.999) on; the sweeps (Anderson acceleration)
-    otherwise: for γ < 0.99, for a table whose successors are spread over all states (a
-    random MDP: its LU fills in, and its sweeps converge in some 40 whatever γ), for a
-    finite horizon (backward induction) and for γ = 1 (whose rate is the policy's
-    termination, not γ). See docs/concepts/planning.md#choosing-a-solver.
+    discount γ < 1, Newton's method up to ``NEWTON_ALWAYS_MAX_STATES`` (256) states (a
+    dense LU costs less than the sweeps there, at any γ); above, for 0.99 ≤ γ < 1 and a
+    local table (``local_table``: a grid, a chain, whose sparse LU fills in little and whose
+    sweeps converge slowly) up to ``NEWTON_SPARSE_MAX_STATES`` (10⁵) states, or any number
+    from γ ≥ ``NEWTON_SPARSE_MIN_DISCOUNT`` (0.999) on; the sweeps (Anderson acceleration)
+    otherwise: above 256 states for γ < 0.99, for a table whose successors are spread over
+    all states (a random MDP: its LU fills in, and its sweeps converge in some 40 whatever
+    γ), for a finite horizon (backward induction) and for γ = 1 (whose rate is the
+    policy's termination, not γ). See docs/concepts/planning.md#choosing-a-solver.
 
     Raises:
         ValueError: an unknown ``solver``.
@@ -102,10 +103,12 @@ def choose_solver(mdp: TabularMDP, solver: Solver = "auto") -> Literal["sweeps",
         raise ValueError(f"solver must be 'auto', 'sweeps' or 'newton', got {solver!r}")
     if solver != "auto":
         return solver
-    if mdp.horizon is not None or not NEWTON_MIN_DISCOUNT <= mdp.discount < 1:
+    if mdp.horizon is not None or mdp.discount >= 1:
         return "sweeps"
     if mdp.n_states <= NEWTON_ALWAYS_MAX_STATES:
         return "newton"
+    if mdp.discount < NEWTON_MIN_DISCOUNT:
+        return "sweeps"
     if not local_table(mdp):
         return "sweeps"
     if mdp.n_states <= NEWTON_SPARSE_MAX_STATES or mdp.discount >= NEWTON_SPARSE_MIN_DISCOUNT:
@@ -355,9 +358,10 @@ def soft_value_iteration(
         solver: infinite horizon only: ``"sweeps"`` (plain or accelerated sweeps),
             ``"newton"`` (Newton's method, ``torch_irl.planning.newton``: a few exact solves
             of (I − γP_π)v = r_π + τH(π), whose factorisation the backward pass reuses), or
-            ``"auto"`` (:func:`choose_solver`: for γ ≥ 0.99, Newton up to 256 states and on
-            local tables (grids, chains) up to 10⁵ states, or larger ones from γ ≥ 0.999;
-            the sweeps otherwise, for γ = 1 and for ``gradient="unrolled"``).
+            ``"auto"`` (:func:`choose_solver`: Newton up to 256 states at any γ < 1, and
+            for γ ≥ 0.99 on local tables (grids, chains) up to 10⁵ states, or larger ones
+            from γ ≥ 0.999; the sweeps otherwise, for γ = 1 and for
+            ``gradient="unrolled"``).
         info: optional dict for an infinite horizon: the forward pass stores its backups
             under ``"n_iters"``, the solver run under ``"solver"`` and, for Newton's method,
             its steps under ``"newton_steps"``; an (S,) tensor under ``"warm_adjoint"`` starts

@@ -126,9 +126,9 @@ class MaxEntConfig:
         gradient: ``"implicit"`` or ``"unrolled"`` soft value iteration gradient.
         solver: how the soft planner solves an infinite horizon: ``"sweeps"``
             (Anderson-accelerated), ``"newton"`` (Newton's method, soft policy iteration) or
-            ``"auto"`` (for γ ≥ 0.99: Newton up to 256 states and on grid- or chain-like
-            tables, the sweeps otherwise; ``torch_irl.planning.soft.choose_solver``). Only
-            the soft planner reads it.
+            ``"auto"`` (Newton up to 256 states at any γ < 1, and for γ ≥ 0.99 on grid- or
+            chain-like tables; the sweeps otherwise; ``torch_irl.planning.soft.choose_solver``).
+            Only the soft planner reads it.
         divergence_factor: the run has diverged when the visitation gap ‖μ̃ − D‖₁ stays
             above this multiple of its best value ...
         divergence_patience: ... for this many consecutive steps (0: never stop for it);
@@ -511,12 +511,17 @@ class MaxEntIRL(TrainingLoop[MaxEntResult]):
             gap = self.expert.visitation - visitation
             # −∂L/∂r, scaled by the expected number of decisions so that lr is scale-free.
             r.backward(-gap / self._scale)
-            penalty = self._penalty()
-            if penalty.requires_grad:
-                penalty.backward()
-            loss = -objective / self._scale + float(penalty.detach())
+            loss = -objective / self._scale
+            if self.config.l1 or self.config.l2:
+                penalty = self._penalty()
+                if penalty.requires_grad:
+                    penalty.backward()
+                loss += float(penalty.detach())
             grads = [p.grad for p in self.model.parameters() if p.grad is not None]
-            grad_norm = float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])))
+            norms = [torch.linalg.vector_norm(g) for g in grads]
+            grad_norm = float(
+                norms[0] if len(norms) == 1 else torch.linalg.vector_norm(torch.stack(norms))
+            )
             if not (math.isfinite(loss) and math.isfinite(grad_norm)):
                 raise self._diverged(f"loss {loss} or gradient norm {grad_norm} is not finite")
             if self.config.grad_clip is not None:

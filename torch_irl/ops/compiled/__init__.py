@@ -13,12 +13,13 @@ once per MDP. Compiled by Numba on first use (a few seconds once, then cached on
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
-from torch_irl.ops.compiled import kernels
+from torch_irl.ops.compiled import dense, kernels
 from torch_irl.ops.compiled.layout import Layout, layout_of
 from torch_irl.ops.compiled.runtime import (
     as_numpy,
@@ -32,10 +33,12 @@ if TYPE_CHECKING:
     from torch_irl.mdp import TabularMDP
 
 __all__ = [
+    "DenseNewton",
     "OccupancyOperator",
     "anderson_differences",
     "available",
     "backward_induction",
+    "dense_soft_newton",
     "expected_next",
     "finite_occupancy",
     "log_softmax",
@@ -270,6 +273,104 @@ def anderson_differences(
         count if previous is not None else 0,
     )
     return float(norm), torch.from_numpy(row), torch.from_numpy(rhs)
+
+
+@dataclass(frozen=True)
+class DenseNewton:
+    """What :func:`dense_soft_newton` returns.
+
+    Attributes:
+        values, q_values, log_policy: (S,), (S, A), (S, A) tensors of the last backup.
+        status: ``"converged"``, ``"stalled"`` (the steps stayed at the dtype's resolution
+            for ``patience`` steps), ``"out_of_iters"`` (``max_iters`` backups) or
+            ``"failed"`` (a singular system, a non-finite step, ``max_steps`` steps).
+        n_iters: backups performed (one per Newton iterate).
+        newton_steps: linear solves performed.
+        delta, size: max|T(V) − V| and max|T(V)| of the last backup.
+        lu, pivots: the LU factors of I − γ P_π at the returned policy in LAPACK's layout
+            (``lu`` column-major, ``pivots`` 0-based int32, as ``scipy.linalg.lapack.dgetrf``
+            returns them), or None where the solve failed.
+    """
+
+    values: torch.Tensor
+    q_values: torch.Tensor
+    log_policy: torch.Tensor
+    status: str
+    n_iters: int
+    newton_steps: int
+    delta: float
+    size: float
+    lu: np.ndarray | None
+    pivots: np.ndarray | None
+
+
+_EPS64 = float(np.finfo(np.float64).eps)
+_STATUS = {
+    dense.CONVERGED: "converged",
+    dense.STALLED: "stalled",
+    dense.OUT_OF_ITERS: "out_of_iters",
+    dense.FAILED: "failed",
+}
+
+
+def dense_soft_newton(
+    mdp: TabularMDP,
+    reward: torch.Tensor,
+    values: torch.Tensor,
+    temperature: float,
+    tol: float,
+    max_iters: int,
+    max_steps: int,
+    patience: int,
+) -> DenseNewton:
+    """Newton's method on V = T(V) for a discounted float64 MDP in one call: the loop of
+    ``torch_irl.planning.newton.soft_newton`` with a dense LU and no sweeps first, from the
+    (S,) ``values`` (0 on terminal states), stopping by ``planning.bellman.Stopping``'s rule
+    with ``patience`` steps at the resolution."""
+    n = mdp.n_states
+    r = reward.detach()
+    if mdp.has_disallowed:
+        r = r.masked_fill(~mdp.allowed, float("-inf"))
+    v = values.detach().numpy().copy()  # (the kernel overwrites it with the iterates)
+    image = torch.empty(n, dtype=torch.float64)
+    q = torch.empty(n, mdp.n_actions, dtype=torch.float64)
+    log_pi = torch.empty_like(q)
+    lu = np.empty((n, n))
+    pivots = np.empty(n, dtype=np.int32)
+    stats = np.empty(6)
+    dense._soft_newton(
+        mdp.next_state.numpy(),
+        mdp.prob.numpy(),
+        as_numpy(r),
+        mdp.terminal.numpy(),
+        float(mdp.discount),
+        float(temperature),
+        float(tol),
+        _EPS64,
+        int(max_iters),
+        int(max_steps),
+        int(patience),
+        v,
+        image.numpy(),
+        q.numpy(),
+        log_pi.numpy(),
+        lu,
+        pivots,
+        stats,
+    )
+    factored = bool(stats[5])
+    return DenseNewton(
+        image,
+        q,
+        log_pi,
+        _STATUS[int(stats[0])],
+        int(stats[1]),
+        int(stats[2]),
+        float(stats[3]),
+        float(stats[4]),
+        lu.T if factored else None,  # (lu[j, i] = A[i, j]: its transpose is column-major A)
+        pivots if factored else None,
+    )
 
 
 def valid_policy(mdp: TabularMDP, policy: torch.Tensor, atol: float) -> bool:
