@@ -86,6 +86,22 @@ def test_replace_keeps_what_is_not_given():
     assert finite.replace(horizon=None).horizon is None
     moved = mdp.replace(initial=torch.tensor([0.0, 1.0], dtype=F64))
     assert moved.initial.tolist() == [0.0, 1.0]
+    # The copy shares the table (the same tensors), and checks what it changes.
+    for name in ("next_state", "prob", "terminal", "allowed"):
+        assert getattr(moved, name) is getattr(mdp, name)
+    assert mdp.initial.tolist() == [1.0, 0.0]
+    with pytest.raises(ValueError, match=r"initial sums to 2, not 1"):
+        mdp.replace(initial=torch.tensor([1.0, 1.0], dtype=F64))
+    with pytest.raises(ValueError, match=r"initial must have shape \(2,\)"):
+        mdp.replace(initial=torch.ones(3, dtype=F64) / 3)
+    with pytest.raises(TypeError, match="initial must be a float tensor"):
+        mdp.replace(initial=torch.tensor([0, 1]))
+    with pytest.raises(ValueError, match=r"discount must lie in \[0, 1\], got 1.5"):
+        mdp.replace(discount=1.5)
+    with pytest.raises(ValueError, match="discount = 1 without a horizon needs terminal"):
+        mdp.replace(discount=1.0)
+    with pytest.raises(ValueError, match="horizon must be >= 1"):
+        mdp.replace(horizon=0)
 
 
 def test_rows_are_renormalised_within_tolerance():

@@ -50,6 +50,48 @@ def _check_distribution(name: str, p: torch.Tensor) -> None:
         raise ValueError(f"{name} sums to {float(p.sum()):.8g}, not 1")
 
 
+def _require_constant(name: str, t: torch.Tensor) -> None:
+    if t.requires_grad:  # the kernels read NumPy views, which autograd never sees
+        raise ValueError(
+            f"{name} requires grad, but the MDP's tensors are constants: the planners' "
+            f"backward passes are with respect to the reward only; pass {name}.detach()"
+        )
+
+
+def _checked_initial(initial: torch.Tensor, n_states: int, prob: torch.Tensor) -> torch.Tensor:
+    """A start distribution checked against the table's size, device and dtype, as a
+    normalised tensor in that dtype."""
+    initial = _require_tensor("initial", initial)
+    _require_shape("initial", initial, (n_states,))
+    if not initial.dtype.is_floating_point:
+        raise TypeError(f"initial must be a float tensor, got {initial.dtype}")
+    if initial.device != prob.device:
+        raise ValueError(f"initial is on {initial.device} but prob is on {prob.device}")
+    _require_constant("initial", initial)
+    initial = initial.to(prob.dtype)
+    _check_distribution("initial", initial)
+    return initial / initial.sum()
+
+
+def _check_timing(discount: float, horizon: int | None, terminal: torch.Tensor) -> None:
+    """The discount in [0, 1] and the horizon an int ≥ 1 or None; γ = 1 without a horizon
+    needs terminal states."""
+    if isinstance(discount, bool) or not isinstance(discount, int | float):
+        raise TypeError(f"discount must be a float, got {type(discount).__name__}")
+    if not (math.isfinite(discount) and 0.0 <= discount <= 1.0):
+        raise ValueError(f"discount must lie in [0, 1], got {discount}")
+    if horizon is not None:
+        if isinstance(horizon, bool) or not isinstance(horizon, int):
+            raise TypeError(f"horizon must be an int or None, got {type(horizon).__name__}")
+        if horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}")
+    elif discount == 1.0 and not bool(terminal.any()):
+        raise ValueError(
+            "discount = 1 without a horizon needs terminal states (a stochastic shortest "
+            "path); give a horizon, terminal states or a discount < 1"
+        )
+
+
 def _canonical_successors(
     next_state: torch.Tensor, prob: torch.Tensor, n_states: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -141,21 +183,12 @@ class TabularMDP:
         _require_shape("prob", prob, tuple(next_state.shape))
         if prob.dtype not in (torch.float32, torch.float64):
             raise TypeError(f"prob must be float32 or float64, got {prob.dtype}")
-        _require_shape("initial", initial, (n_states,))
-        if not initial.dtype.is_floating_point:
-            raise TypeError(f"initial must be a float tensor, got {initial.dtype}")
         device = prob.device
-        for name, t in (("next_state", next_state), ("initial", initial)):
-            if t.device != device:
-                raise ValueError(f"{name} is on {t.device} but prob is on {device}")
-        for name, t in (("prob", prob), ("initial", initial)):
-            if t.requires_grad:  # the kernels read NumPy views, which autograd never sees
-                raise ValueError(
-                    f"{name} requires grad, but the MDP's tensors are constants: the planners' "
-                    f"backward passes are with respect to the reward only; pass {name}.detach()"
-                )
+        if next_state.device != device:
+            raise ValueError(f"next_state is on {next_state.device} but prob is on {device}")
+        _require_constant("prob", prob)
+        initial = _checked_initial(initial, n_states, prob)
         next_state = next_state.to(torch.int64)
-        initial = initial.to(prob.dtype)
 
         if terminal is None:
             terminal = torch.zeros(n_states, dtype=torch.bool, device=device)
@@ -206,22 +239,7 @@ class TabularMDP:
         if bool(no_action.any()):
             (s,) = _first_index(no_action)
             raise ValueError(f"state {s} is not terminal and has no allowed action")
-        _check_distribution("initial", initial)
-
-        if isinstance(discount, bool) or not isinstance(discount, int | float):
-            raise TypeError(f"discount must be a float, got {type(discount).__name__}")
-        if not (math.isfinite(discount) and 0.0 <= discount <= 1.0):
-            raise ValueError(f"discount must lie in [0, 1], got {discount}")
-        if horizon is not None:
-            if isinstance(horizon, bool) or not isinstance(horizon, int):
-                raise TypeError(f"horizon must be an int or None, got {type(horizon).__name__}")
-            if horizon < 1:
-                raise ValueError(f"horizon must be >= 1, got {horizon}")
-        elif discount == 1.0 and not bool(terminal.any()):
-            raise ValueError(
-                "discount = 1 without a horizon needs terminal states (a stochastic shortest "
-                "path); give a horizon, terminal states or a discount < 1"
-            )
+        _check_timing(discount, horizon, terminal)
 
         # Renormalise rows that are off by more than rounding, so that mass is conserved;
         # rows already summing to 1 are kept bit for bit (to_dense round-trips exactly).
@@ -229,7 +247,7 @@ class TabularMDP:
         scale = torch.where(off, row_sum, torch.ones_like(row_sum))
         prob = prob / scale[..., None]
         self.next_state, self.prob = _canonical_successors(next_state, prob, n_states)
-        self.initial = initial / initial.sum()
+        self.initial = initial
         self.terminal = terminal
         self.allowed = allowed
         self.discount = float(discount)
@@ -375,16 +393,21 @@ class TabularMDP:
         """A copy with a new start distribution, discount or horizon (validated).
 
         ``horizon=None`` makes the copy infinite-horizon; leaving it out keeps the horizon.
+        The copy shares this MDP's table (the same tensors, already valid), and so the
+        kernels' copy of it: at 10⁶ states a new table and its kernel copy took 1.1 GB.
+
+        Raises:
+            TypeError, ValueError: as the constructor, for the new values.
         """
-        return TabularMDP(
-            self.next_state,
-            self.prob,
-            self.initial if initial is None else initial,
-            discount=self.discount if discount is None else discount,
-            horizon=self.horizon if horizon == "keep" else horizon,
-            terminal=self.terminal,
-            allowed=self.allowed,
+        discount = self.discount if discount is None else discount
+        new_horizon = self.horizon if horizon == "keep" else horizon
+        _check_timing(discount, new_horizon, self.terminal)
+        start = (
+            self.initial if initial is None else _checked_initial(initial, self.n_states, self.prob)
         )
+        out = self._map(lambda t: t)
+        out.initial, out.discount, out.horizon = start, float(discount), new_horizon
+        return out
 
     # ----------------------------------------------------------------------- checking
     def check_discounted(self, algorithm: str) -> None:

@@ -3,6 +3,9 @@ the torch reference."""
 
 from __future__ import annotations
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 import torch
@@ -424,3 +427,19 @@ def test_kernels_are_compiled_for_k_and_a_where_the_work_of_a_call_is_large():
     assert isinstance(tables.axis(discounted, discounted.n_actions), np.ndarray)
     assert tables.axis(finite, finite.n_actions) == (0,) * 5
     assert tables.axis(gridworld(128).mdp, 5) == (0,) * 5  # 409,600 entries
+
+
+@pytest.mark.skipif(not compiled.available(), reason="the compiled backend needs Numba")
+def test_mdps_that_share_a_table_share_its_layout_which_goes_with_the_table():
+    mdp = gridworld(12, slip=0.2).mdp
+    table = tables.layout_of(mdp)
+    start = torch.zeros(mdp.n_states, dtype=torch.float64)
+    start[0] = 1.0
+    assert tables.layout_of(mdp.replace(initial=start)) is table
+    assert tables.layout_of(mdp.replace(discount=0.5)) is table
+    assert tables.layout_of(mdp.to(dtype=torch.float32)) is not table  # its own tensors
+    ref = weakref.ref(mdp.next_state)
+    key = id(mdp.next_state)
+    del mdp, table
+    gc.collect()
+    assert ref() is None and key not in tables._CACHE

@@ -182,7 +182,7 @@ def test_the_soft_planner_checkpoints_its_warm_starts_as_module_state():
     assert isinstance(trainer.planner, SoftValueIteration)
     trainer.fit(steps=3)
     warm = trainer.planner.get_extra_state()
-    assert warm["values"] is not None and warm["adjoint"] is not None
+    assert len(warm["values"]) == 3 and len(warm["adjoint"]) == 3  # the last solutions
     saved = trainer.planner.state_dict()
     assert set(saved) == {"_extra_state"}
     fresh = _maxent("soft")

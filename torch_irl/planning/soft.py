@@ -44,6 +44,7 @@ from torch_irl.planning.bellman import (
     default_tol,
     initial_values,
 )
+from torch_irl.planning.extrapolation import Extrapolation
 from torch_irl.planning.newton import (
     NEWTON_DENSE_MAX_STATES,
     PolicySystem,
@@ -416,27 +417,36 @@ class SoftValueIteration(nn.Module):
     """``nn.Module`` around :func:`soft_value_iteration` for one MDP.
 
     ``module(reward)`` plans on the reward and returns a :class:`PlanningResult`. With
-    ``warm_start`` (infinite horizon) each call starts from the previous call's values, which
-    cuts the sweeps when the reward changes little between optimiser steps. ``module.to``
-    moves and casts the MDP too.
+    ``warm_start`` (infinite horizon) each call starts from a prediction of its values
+    extrapolated from the last calls' (``torch_irl.planning.extrapolation``: the polynomial
+    through the last up to ``extrapolation + 1`` solutions, of the order that predicted the
+    last one best; order 0 is the previous values), and each backward pass's adjoint solve
+    likewise from the last ones: when the reward changes little and steadily between
+    optimiser steps, that cuts the sweeps. ``module.to`` moves and casts the MDP too.
 
     Args:
         mdp: the MDP.
         temperature, tol, max_iters, gradient, accelerate, solver: as
             :func:`soft_value_iteration`.
-        warm_start: start each call from the last call's values.
+        warm_start: start each call (and its backward pass) from the last calls' solutions.
+        extrapolation: the highest order of the warm starts' extrapolation, ≥ 0 (0: the
+            previous solution).
 
     Raises:
-        TypeError, ValueError: as :func:`soft_value_iteration`, for the options.
+        TypeError, ValueError: as :func:`soft_value_iteration`, for the options; an
+            ``extrapolation`` that is not an int ≥ 0.
 
     The warm starts are the module's state: ``state_dict()`` holds them (as the module's
-    extra state, ``{"values": ..., "adjoint": ...}``, either None) and ``load_state_dict``
-    restores them, so that a resumed run plans exactly as an uninterrupted one.
+    extra state: ``"values"`` and ``"adjoint"``, each the list of the last solutions, newest
+    first, and ``"orders"``, the orders chosen for the next predictions) and
+    ``load_state_dict`` restores them, so that a resumed run plans exactly as an
+    uninterrupted one.
 
     Attributes:
-        warm_values: the (S,) values the next call starts from (None: zeros).
-        warm_adjoint: the (S,) solution of the last backward pass's adjoint solve, which the
-            next backward pass starts from (None: its source).
+        warm_values: the (S,) values of the last call (None: none yet, the next call starts
+            from zeros); setting it starts the record of solutions anew from it.
+        warm_adjoint: the (S,) solution of the last backward pass's adjoint solve (None:
+            none yet); settable likewise.
         last_adjoint_iters: sweeps of the last backward pass's adjoint solve (None before
             one ran).
     """
@@ -452,6 +462,7 @@ class SoftValueIteration(nn.Module):
         warm_start: bool = True,
         accelerate: bool = True,
         solver: Solver = "auto",
+        extrapolation: int = 3,
     ) -> None:
         super().__init__()
         check_options(mdp, temperature=temperature, tol=tol, max_iters=max_iters, gradient=gradient)
@@ -464,19 +475,39 @@ class SoftValueIteration(nn.Module):
         self.gradient: Gradient = gradient
         self.warm_start = warm_start
         self.accelerate = accelerate
-        self.warm_values: torch.Tensor | None = None
+        self._values = Extrapolation(extrapolation)
+        self._adjoints = Extrapolation(extrapolation)
         # Shared with the backward pass of the last call, which writes its adjoint there.
         self._backward: dict[str, Any] = {}
 
+    def _settle(self) -> None:
+        """Move the adjoint of a backward pass that ran since the last call into the
+        record of solutions."""
+        solved = self._backward.pop("adjoint", None)
+        if solved is not None:
+            self._adjoints.update(solved.detach())
+
+    @property
+    def warm_values(self) -> torch.Tensor | None:
+        return self._values.history[0] if self._values.history else None
+
+    @warm_values.setter
+    def warm_values(self, v: torch.Tensor | None) -> None:
+        self._values.reset()
+        if v is not None:
+            self._values.update(v)
+
     @property
     def warm_adjoint(self) -> torch.Tensor | None:
-        # The last backward pass's solution, or (none ran since) the start it was given.
-        u: torch.Tensor | None = self._backward.get("adjoint", self._backward.get("warm_adjoint"))
-        return u
+        self._settle()
+        return self._adjoints.history[0] if self._adjoints.history else None
 
     @warm_adjoint.setter
     def warm_adjoint(self, u: torch.Tensor | None) -> None:
-        self._backward = {} if u is None else {"warm_adjoint": u}
+        self._backward = {}
+        self._adjoints.reset()
+        if u is not None:
+            self._adjoints.update(u)
 
     @property
     def last_adjoint_iters(self) -> int | None:
@@ -485,46 +516,83 @@ class SoftValueIteration(nn.Module):
 
     def reset(self) -> None:
         """Forget the warm starts."""
-        self.warm_values = None
+        self._values.reset()
+        self._adjoints.reset()
         self._backward = {}
 
-    def get_extra_state(self) -> dict[str, Tensor | None]:
+    def get_extra_state(self) -> dict[str, Any]:
         """The warm starts, for ``state_dict``."""
-        return {"values": self.warm_values, "adjoint": self.warm_adjoint}
+        self._settle()
+        return {
+            "values": list(self._values.history),
+            "adjoint": list(self._adjoints.history),
+            "orders": [self._values.order, self._adjoints.order],
+        }
 
     def set_extra_state(self, state: Any) -> None:
-        """Restore :meth:`get_extra_state` output (moved to the MDP's device).
+        """Restore :meth:`get_extra_state` output (moved to the MDP's device). The form of
+        earlier releases, ``{"values": V or None, "adjoint": u or None}``, is read too.
 
         Raises:
-            ValueError: not ``{"values", "adjoint"}``, or an entry that is neither None nor
-                an (S,) tensor of the MDP's dtype.
+            ValueError: not such a dict, or an entry that is not an (S,) tensor of the MDP's
+                dtype.
         """
-        if not isinstance(state, dict) or set(state) != {"values", "adjoint"}:
+        keys = set(state) if isinstance(state, dict) else None
+        if keys not in ({"values", "adjoint"}, {"values", "adjoint", "orders"}):
             raise ValueError(
-                "SoftValueIteration state must be a dict of 'values' and 'adjoint', got "
+                "SoftValueIteration state must be a dict of 'values' and 'adjoint' (and "
+                "'orders'), got "
                 f"{sorted(state) if isinstance(state, dict) else type(state).__name__}"
             )
         mdp = self.mdp
-        for key, u in state.items():
-            if u is not None and (
-                not isinstance(u, Tensor)
-                or tuple(u.shape) != (mdp.n_states,)
-                or u.dtype != mdp.dtype
-            ):
-                what = f"{u.dtype} {tuple(u.shape)}" if isinstance(u, Tensor) else type(u)
+        records: dict[str, list[Tensor]] = {}
+        for key in ("values", "adjoint"):
+            entries = state[key]
+            if entries is None or isinstance(entries, Tensor):  # (the earlier form)
+                entries = [] if entries is None else [entries]
+            if not isinstance(entries, list | tuple):
                 raise ValueError(
-                    f"SoftValueIteration state {key!r} must be None or a {mdp.dtype} tensor "
-                    f"of shape ({mdp.n_states},), got {what}"
+                    f"SoftValueIteration state {key!r} must be a list of tensors, got "
+                    f"{type(entries).__name__}"
                 )
-        values, adjoint = state["values"], state["adjoint"]
-        self.warm_values = None if values is None else values.to(mdp.device)
-        self.warm_adjoint = None if adjoint is None else adjoint.to(mdp.device)
+            for u in entries:
+                if (
+                    not isinstance(u, Tensor)
+                    or tuple(u.shape) != (mdp.n_states,)
+                    or u.dtype != mdp.dtype
+                ):
+                    what = f"{u.dtype} {tuple(u.shape)}" if isinstance(u, Tensor) else type(u)
+                    raise ValueError(
+                        f"SoftValueIteration state {key!r} must be None or a {mdp.dtype} "
+                        f"tensor of shape ({mdp.n_states},) (or a list of them), got {what}"
+                    )
+            records[key] = [u.to(mdp.device) for u in entries]
+        orders = state.get("orders", [0, 0])
+        if (
+            not isinstance(orders, list | tuple)
+            or len(orders) != 2
+            or not all(isinstance(o, int) and not isinstance(o, bool) and o >= 0 for o in orders)
+        ):
+            raise ValueError(
+                f"SoftValueIteration state 'orders' must be two ints >= 0, got {orders!r}"
+            )
+        self._backward = {}
+        for record, key, order in zip(
+            (self._values, self._adjoints), ("values", "adjoint"), orders, strict=True
+        ):
+            record.load_state_dict({"history": records[key], "order": order})
 
     def forward(self, reward: torch.Tensor) -> PlanningResult:
         warm = self.warm_start and self.mdp.horizon is None
+        info: dict[str, Any] = {}
+        values = None
+        if warm:
+            self._settle()
+            start = self._adjoints.predict()
+            if start is not None:
+                info["warm_adjoint"] = start
+            values = self._values.predict()
         # A new dict per call: a backward pass of an earlier graph cannot overwrite it.
-        start = self.warm_adjoint
-        info = {"warm_adjoint": start} if warm and start is not None else {}
         self._backward = info
         result = soft_value_iteration(
             self.mdp,
@@ -532,23 +600,22 @@ class SoftValueIteration(nn.Module):
             temperature=self.temperature,
             tol=self.tol,
             max_iters=self.max_iters,
-            values=self.warm_values if self.warm_start else None,
+            values=values,
             gradient=self.gradient,
             accelerate=self.accelerate,
             solver=self.solver,
             info=info,
         )
         if warm:
-            self.warm_values = result.values.detach()
+            self._values.update(result.values.detach())
         return result
 
     def _apply(self, fn: Any, recurse: bool = True) -> SoftValueIteration:
         super()._apply(fn, recurse)
         self.mdp = self.mdp._map(fn)
-        if self.warm_values is not None:
-            self.warm_values = fn(self.warm_values)
-        if self.warm_adjoint is not None:
-            self.warm_adjoint = fn(self.warm_adjoint)
+        self._settle()
+        self._values.apply(fn)
+        self._adjoints.apply(fn)
         return self
 
     def extra_repr(self) -> str:

@@ -13,7 +13,8 @@ Every kernel reads the table through one sparse product (``_gather`` in
 The axes of K successors and A actions are passed to the kernels as :func:`axis` gives them:
 compiled for the table's K and A (unrolled loops) from :data:`UNROLL_MIN_ENTRIES` entries on.
 The measurements behind each threshold are in docs/performance.md ("How a sweep runs").
-The cache is keyed by the MDP object (weakly: the copy goes with the MDP).
+The cache is keyed by the table (weakly: the copy goes with the table's tensors), so that
+MDPs that share a table share its copy.
 """
 
 from __future__ import annotations
@@ -81,7 +82,14 @@ class Layout:
         return (*self.incoming_index, col, w) + ((0,) if len(self.incoming_index) == 1 else ())
 
 
-_CACHE: weakref.WeakKeyDictionary[TabularMDP, Layout] = weakref.WeakKeyDictionary()
+#: The layouts, by the table's successor tensor (weakly: a layout goes with its table), so
+#: that MDPs sharing a table (``TabularMDP.replace``) share its layout too. Each entry holds
+#: weak references to the probability and terminal tensors it was built from and whether
+#: its axes are unrolled (:func:`axis`), which a cached layout must match. (Not keyed by
+#: the probabilities: a layout holds views of them, which would keep its key alive.)
+#: Keyed by id(), the entry dropped when the tensor goes (tensors compare elementwise, so
+#: they cannot key a WeakKeyDictionary).
+_CACHE: dict[int, list[tuple[Any, ...]]] = {}
 
 
 def axis(mdp: TabularMDP, n: int) -> tuple[int, ...] | np.ndarray:
@@ -130,16 +138,22 @@ def _blocks(
 
 
 def layout_of(mdp: TabularMDP) -> Layout:
-    """The kernels' copy of the table, built on first use and cached for the MDP's life.
+    """The kernels' copy of the table, built on first use and cached for the table's life.
 
     By rows: the forward table as (S·A, K) int32 successors next to the MDP's own
     probabilities, the transposed one as CSR (the incoming entries of each state, in the
     order of their pairs). By blocks (:func:`use_blocks`): both as entries in blocks of
     rows, sorted by column within a block, with their rows within the block as uint16
     (10 bytes an entry in float32 instead of 8)."""
-    cached = _CACHE.get(mdp)
-    if cached is not None:
-        return cached
+    unrolled = isinstance(axis(mdp, 1), tuple)
+    key = id(mdp.next_state)
+    if key not in _CACHE:
+        _CACHE[key] = []
+        weakref.finalize(mdp.next_state, _CACHE.pop, key, None)
+    entries = _CACHE[key]
+    for prob, terminal, axes, cached in entries:
+        if prob() is mdp.prob and terminal() is mdp.terminal and axes == unrolled:
+            return cached
     n_states, n_actions, n_succ = mdp.next_state.shape
     n_pairs = n_states * n_actions
     blocked = use_blocks(mdp)
@@ -185,7 +199,7 @@ def layout_of(mdp: TabularMDP) -> Layout:
         terminal=as_numpy(mdp.terminal),
         weight=np.zeros(0, dtype=as_numpy(mdp.prob).dtype),
     )
-    _CACHE[mdp] = table
+    entries.append((weakref.ref(mdp.prob), weakref.ref(mdp.terminal), unrolled, table))
     return table
 
 
