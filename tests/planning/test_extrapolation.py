@@ -91,8 +91,19 @@ def test_a_smooth_sequence_of_rewards_takes_fewer_sweeps_to_the_same_values():
         torch.testing.assert_close(g, h, rtol=1e-7, atol=1e-9)
 
 
+def test_small_mdps_keep_the_previous_solution():
+    mdp = gridworld(16, slip=0.2, discount=0.95).mdp  # 256 states
+    module = SoftValueIteration(mdp)
+    _plan(module, _rewards(mdp, 5))
+    state = module.get_extra_state()
+    assert len(state["values"]) == 1 and len(state["adjoint"]) == 1
+    assert state["orders"] == [0, 0]
+    with pytest.raises(ValueError, match="extrapolation must be an int >= 0"):
+        SoftValueIteration(mdp, extrapolation=-1)
+
+
 def test_the_warm_starts_resume_exactly_and_read_the_earlier_form():
-    mdp = gridworld(12, slip=0.2, discount=0.95).mdp
+    mdp = gridworld(17, slip=0.2, discount=0.95).mdp  # 289 states: extrapolated
     rewards = _rewards(mdp, 8)
     module = SoftValueIteration(mdp, solver="sweeps")
     _plan(module, rewards[:5])

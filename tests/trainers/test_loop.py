@@ -13,10 +13,18 @@ from dataclasses import dataclass
 import pytest
 import torch
 
-from torch_irl import LinearReward, MaxEntConfig, MaxEntIRL, SoftValueIteration, rollout
+from torch_irl import (
+    LinearReward,
+    MaxEntConfig,
+    MaxEntIRL,
+    SoftValueIteration,
+    rollout,
+    soft_value_iteration,
+    state_visitation,
+)
 from torch_irl.envs import gridworld, random_mdp
 from torch_irl.trainers.loop import TrainingLoop
-from torch_irl.trainers.maxent import PLANNERS
+from torch_irl.trainers.maxent import PLANNERS, ExpertVisitation
 from torch_irl.trainers.protocol import RewardResult
 
 
@@ -160,6 +168,34 @@ def _maxent(planner: str, **extra):
     )
 
 
+def test_a_run_with_extrapolated_warm_starts_resumes_bit_for_bit():
+    world = gridworld(17, slip=0.2, discount=0.95)  # 289 states: extrapolated warm starts
+    expert = soft_value_iteration(world.mdp, world.true_reward).policy
+    demos = ExpertVisitation(
+        visitation=state_visitation(world.mdp, expert), start=world.mdp.initial
+    )
+    config = MaxEntConfig(max_steps=9, tol=0.0)
+
+    def trainer():
+        return MaxEntIRL(
+            world.mdp, world.features, LinearReward(world.features.shape[1]), demos, config=config
+        )
+
+    whole = trainer()
+    whole.fit()
+    first = trainer()
+    first.fit(steps=5)
+    state = first.state_dict()
+    assert len(state["planner"]["_extra_state"]["values"]) == 4
+    resumed = trainer()
+    resumed.load_state_dict(_through_torch_save(state))
+    resumed.fit()
+    assert [h["planner/n_iters"] for h in resumed.history] == [
+        h["planner/n_iters"] for h in whole.history
+    ]
+    assert torch.equal(resumed.reward(), whole.reward())
+
+
 def test_the_planner_table_is_the_config_s_choices():
     hints = typing.get_type_hints(MaxEntConfig)
     assert typing.get_args(hints["planner"]) == PLANNERS
@@ -182,7 +218,7 @@ def test_the_soft_planner_checkpoints_its_warm_starts_as_module_state():
     assert isinstance(trainer.planner, SoftValueIteration)
     trainer.fit(steps=3)
     warm = trainer.planner.get_extra_state()
-    assert len(warm["values"]) == 3 and len(warm["adjoint"]) == 3  # the last solutions
+    assert len(warm["values"]) == 1 and len(warm["adjoint"]) == 1  # (a small MDP)
     saved = trainer.planner.state_dict()
     assert set(saved) == {"_extra_state"}
     fresh = _maxent("soft")

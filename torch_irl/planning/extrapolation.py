@@ -53,6 +53,7 @@ class Extrapolation:
         self.max_order = max_order
         self.order = 0
         self._buffer: torch.Tensor | None = None  # (max_order + 1, S), newest row first
+        self._table: torch.Tensor | None = None  # the weights of every order (_weights)
         self._count = 0
 
     @property
@@ -60,11 +61,15 @@ class Extrapolation:
         buffer = self._buffer
         return [] if buffer is None else [buffer[i] for i in range(self._count)]
 
-    def _weights(self, orders: int, like: torch.Tensor) -> torch.Tensor:
-        """(orders, count): row p holds the order-p weights, zero-padded."""
-        w = torch.zeros(orders, self._count, dtype=like.dtype, device=like.device)
-        for p in range(orders):
-            w[p, : p + 1] = torch.tensor(coefficients(p), dtype=like.dtype)
+    def _weights(self, like: torch.Tensor) -> torch.Tensor:
+        """(max_order + 1, max_order + 1): row p holds the order-p weights, zero-padded
+        (made once, in the solutions' dtype and device)."""
+        w = self._table
+        if w is None or w.dtype != like.dtype or w.device != like.device:
+            rows = [
+                coefficients(p) + [0.0] * (self.max_order - p) for p in range(self.max_order + 1)
+            ]
+            w = self._table = torch.tensor(rows, dtype=like.dtype, device=like.device)
         return w
 
     def predict(self) -> torch.Tensor | None:
@@ -75,8 +80,7 @@ class Extrapolation:
         order = min(self.order, self._count - 1)
         if order == 0:
             return buffer[0].clone()
-        weights = torch.tensor(coefficients(order), dtype=buffer.dtype, device=buffer.device)
-        return weights @ buffer[: order + 1]
+        return self._weights(buffer)[order, : order + 1] @ buffer[: order + 1]
 
     def update(self, solution: torch.Tensor) -> None:
         """Record a finished solve's (detached) solution, and choose the order of the next
@@ -85,15 +89,14 @@ class Extrapolation:
         if buffer is None or buffer.shape[1:] != solution.shape or buffer.dtype != solution.dtype:
             buffer = self._buffer = solution.new_empty((self.max_order + 1, *solution.shape))
             self._count = 0
-        if self._count:
-            orders = min(self.max_order, self._count - 1) + 1
-            predictions = self._weights(orders, solution) @ buffer[: self._count]
-            errors = (predictions - solution).abs().amax(dim=1)
-            self.order = int(errors.argmin())
+        count = self._count
+        if count > 1:
+            predictions = self._weights(solution)[:count, :count] @ buffer[:count]
+            self.order = int((predictions - solution).abs().amax(dim=1).argmin())
         if self.max_order:
             buffer[1:] = buffer[:-1].clone()
         buffer[0] = solution
-        self._count = min(self._count + 1, self.max_order + 1)
+        self._count = min(count + 1, self.max_order + 1)
 
     def reset(self) -> None:
         """Forget the solutions."""

@@ -58,6 +58,7 @@ from torch_irl.planning.newton import (
 from torch_irl.planning.visitation import discounted_occupancy, finite_occupancy
 
 __all__ = [
+    "EXTRAPOLATION_MIN_STATES",
     "NEWTON_ALWAYS_MAX_STATES",
     "NEWTON_MIN_DISCOUNT",
     "NEWTON_SPARSE_MAX_STATES",
@@ -70,6 +71,8 @@ __all__ = [
 Gradient = Literal["implicit", "unrolled"]
 Solver = Literal["auto", "sweeps", "newton"]
 
+#: :class:`SoftValueIteration` extrapolates its warm starts above this many states.
+EXTRAPOLATION_MIN_STATES = 256
 #: ``solver="auto"`` uses Newton's method at any discount γ < 1 up to this many states
 #: whatever the table (a dense LU: 5 steps cost less than the sweeps' 20-100 there), ...
 NEWTON_ALWAYS_MAX_STATES = 256
@@ -430,7 +433,10 @@ class SoftValueIteration(nn.Module):
             :func:`soft_value_iteration`.
         warm_start: start each call (and its backward pass) from the last calls' solutions.
         extrapolation: the highest order of the warm starts' extrapolation, ≥ 0 (0: the
-            previous solution).
+            previous solution). MDPs of at most ``EXTRAPOLATION_MIN_STATES`` (256) states
+            keep the previous solution: their solves (Newton's method, a dense LU) take a
+            step or two from it, and scoring the predictions cost more than it saved (a
+            25-state MaxEnt step: 1,260 steps/s against 1,600).
 
     Raises:
         TypeError, ValueError: as :func:`soft_value_iteration`, for the options; an
@@ -475,8 +481,15 @@ class SoftValueIteration(nn.Module):
         self.gradient: Gradient = gradient
         self.warm_start = warm_start
         self.accelerate = accelerate
-        self._values = Extrapolation(extrapolation)
-        self._adjoints = Extrapolation(extrapolation)
+        if (
+            isinstance(extrapolation, bool)
+            or not isinstance(extrapolation, int)
+            or extrapolation < 0
+        ):
+            raise ValueError(f"extrapolation must be an int >= 0, got {extrapolation!r}")
+        order = extrapolation if mdp.n_states > EXTRAPOLATION_MIN_STATES else 0
+        self._values = Extrapolation(order)
+        self._adjoints = Extrapolation(order)
         # Shared with the backward pass of the last call, which writes its adjoint there.
         self._backward: dict[str, Any] = {}
 

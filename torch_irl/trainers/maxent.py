@@ -122,7 +122,8 @@ class MaxEntConfig:
         tol: stop when ‖μ̃ − D‖∞ ≤ tol.
         planner_tol: tolerance of the planner (None: its dtype default).
         planner_max_iters: most planner sweeps per step.
-        warm_start: start each soft planning from the previous step's values.
+        warm_start: start each soft planning and its adjoint solve from the last steps'
+            solutions, extrapolated (``SoftValueIteration``; docs/concepts/planning.md).
         gradient: ``"implicit"`` or ``"unrolled"`` soft value iteration gradient.
         solver: how the soft planner solves an infinite horizon: ``"sweeps"``
             (Anderson-accelerated), ``"newton"`` (Newton's method, soft policy iteration) or
