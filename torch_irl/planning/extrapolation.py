@@ -27,7 +27,7 @@ from typing import Any
 
 import torch
 
-__all__ = ["Extrapolation"]
+__all__ = ["Extrapolation", "coefficients"]
 
 
 def coefficients(order: int) -> list[float]:
@@ -43,7 +43,7 @@ class Extrapolation:
         max_order: the highest polynomial order tried (0: the previous solution only).
 
     Attributes:
-        history: the last ``max_order + 1`` solutions, newest first (views of one buffer).
+        history: the last ``max_order + 1`` solutions, newest first (copies).
         order: the order of the next :meth:`predict` (the best on the last solution).
     """
 
@@ -58,8 +58,12 @@ class Extrapolation:
 
     @property
     def history(self) -> list[torch.Tensor]:
-        buffer = self._buffer
-        return [] if buffer is None else [buffer[i] for i in range(self._count)]
+        buffer = self._buffer  # (copies: the buffer's rows move at every update)
+        return [] if buffer is None else [buffer[i].clone() for i in range(self._count)]
+
+    def latest(self) -> torch.Tensor | None:
+        """A copy of the newest solution (None before any)."""
+        return None if self._buffer is None or self._count == 0 else self._buffer[0].clone()
 
     def _weights(self, like: torch.Tensor) -> torch.Tensor:
         """(max_order + 1, max_order + 1): row p holds the order-p weights, zero-padded
@@ -110,7 +114,7 @@ class Extrapolation:
             self._buffer = fn(self._buffer)
 
     def state_dict(self) -> dict[str, Any]:
-        """The solutions (views) and the chosen order."""
+        """The solutions (copies) and the chosen order."""
         return {"history": self.history, "order": self.order}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

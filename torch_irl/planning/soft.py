@@ -502,7 +502,7 @@ class SoftValueIteration(nn.Module):
 
     @property
     def warm_values(self) -> torch.Tensor | None:
-        return self._values.history[0] if self._values.history else None
+        return self._values.latest()
 
     @warm_values.setter
     def warm_values(self, v: torch.Tensor | None) -> None:
@@ -513,7 +513,7 @@ class SoftValueIteration(nn.Module):
     @property
     def warm_adjoint(self) -> torch.Tensor | None:
         self._settle()
-        return self._adjoints.history[0] if self._adjoints.history else None
+        return self._adjoints.latest()
 
     @warm_adjoint.setter
     def warm_adjoint(self, u: torch.Tensor | None) -> None:
