@@ -437,6 +437,9 @@ from torch_irl.experiment import rundir, train_main
 
 name, nth, when, sig = sys.argv[1], int(sys.argv[2]), sys.argv[3], getattr(signal, sys.argv[4])
 real, seen = files.atomic_write, []
+# Ctrl-C as in a terminal, whatever this process inherited: a shell's background job starts
+# with SIGINT ignored, and Python then installs no KeyboardInterrupt handler.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 
 def stop():
     os.kill(os.getpid(), sig)
