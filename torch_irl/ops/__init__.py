@@ -75,8 +75,10 @@ Backend = Literal["reference", "compiled"]
 #: call's fixed cost exceeds the torch ops' (docs/performance.md).
 ANDERSON_MIN_STATES = 2**14
 #: ``dense_soft_newton`` runs compiled up to this many states: there its LU, written out,
-#: costs less than the calls of the Python loop with LAPACK's (docs/performance.md).
-NEWTON_COMPILED_MAX_STATES = 128
+#: costs less than the Python loop's calls of LAPACK's (a solve on a dense random table:
+#: 0.27 against 0.51 ms at 64 states, 0.63 against 0.68 at 96, 1.18 against 0.92 at 128;
+#: docs/performance.md).
+NEWTON_COMPILED_MAX_STATES = 96
 #: The log-softmax row kernels serve a last axis (actions) of at most this length.
 ROW_KERNEL_MAX_WIDTH = 64
 

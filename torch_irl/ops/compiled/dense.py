@@ -81,10 +81,22 @@ if numba is not None:
 
     @_jit
     def _factor(
-        next_state: Any, prob: Any, terminal: Any, gamma: float, log_pi: Any, lu: Any, piv: Any
+        next_state: Any,
+        prob: Any,
+        terminal: Any,
+        gamma: float,
+        log_pi: Any,
+        lu: Any,
+        piv: Any,
+        row: Any,
     ) -> bool:  # pragma: no cover - compiled
         # LU of A = I − γ P_π (rows and columns of terminal states those of the identity),
         # with lu[j, i] = A[i, j] (lu.T is A in column-major order, as LAPACK holds it).
+        # The update of the trailing columns reads the pivot column's multipliers from the
+        # buffer ``row`` (not from lu, which the compiler must assume it may alias) and
+        # updates two columns at once, skipping pairs with nothing to add (the bus engine's
+        # chains leave most of them empty): 2-3 times faster than a plain loop, and as fast
+        # as LAPACK's getrf at 64 states, 1.4× its time at 96-128 (docs/performance.md).
         n_states, n_actions, n_succ = next_state.shape
         lu[:, :] = 0.0
         for s in range(n_states):
@@ -113,13 +125,28 @@ if numba is not None:
             d = lu[k, k]
             if d == 0.0 or not math.isfinite(d):
                 return False
-            for i in range(k + 1, n_states):
-                lu[k, i] /= d
-            for j in range(k + 1, n_states):
+            m = n_states - k - 1
+            for i in range(m):
+                lu[k, k + 1 + i] /= d
+                row[i] = lu[k, k + 1 + i]
+            j = k + 1
+            while j + 1 < n_states:
+                f = lu[j, k]
+                g = lu[j + 1, k]
+                if f != 0.0 or g != 0.0:
+                    first = lu[j, k + 1 :]
+                    second = lu[j + 1, k + 1 :]
+                    for i in range(m):
+                        x = row[i]
+                        first[i] -= x * f
+                        second[i] -= x * g
+                j += 2
+            if j < n_states:
                 f = lu[j, k]
                 if f != 0.0:
-                    for i in range(k + 1, n_states):
-                        lu[j, i] -= lu[k, i] * f
+                    last = lu[j, k + 1 :]
+                    for i in range(m):
+                        last[i] -= row[i] * f
         return True
 
     @_jit
@@ -183,6 +210,7 @@ if numba is not None:
         stalled = 0
         status = RUNNING
         step = np.empty_like(v)
+        row = np.empty_like(v)  # (_factor's buffer)
         delta = 0.0
         size = 0.0
         while status == RUNNING:
@@ -204,7 +232,7 @@ if numba is not None:
             if steps == max_steps:
                 status = FAILED
                 break
-            if not _factor(next_state, prob, terminal, gamma, log_pi, lu, piv):
+            if not _factor(next_state, prob, terminal, gamma, log_pi, lu, piv, row):
                 status = FAILED
                 break
             for s in range(len(v)):
@@ -219,7 +247,7 @@ if numba is not None:
             for s in range(len(v)):
                 v[s] += step[s]
         factored = 0.0
-        if status != FAILED and _factor(next_state, prob, terminal, gamma, log_pi, lu, piv):
+        if status != FAILED and _factor(next_state, prob, terminal, gamma, log_pi, lu, piv, row):
             factored = 1.0
         stats[0] = status
         stats[1] = n
