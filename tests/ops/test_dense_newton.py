@@ -146,3 +146,17 @@ def test_the_rule_runs_the_python_loop_where_the_compiled_one_does_not_apply():
             ops.dense_soft_newton(big_mdp, big_mdp.check_reward(torch.tensor(big.r)), zeros, *args)
             is None
         )
+
+
+def test_bad_shapes_and_a_finite_horizon_are_refused():
+    m = random_dense_mdp(np.random.default_rng(7), 6, 2, gamma=0.9, branching=3)
+    mdp = to_tabular(m)
+    r = mdp.check_reward(torch.tensor(m.r))
+    v = torch.zeros(6, dtype=torch.float64)
+    args = (1.0, 1e-10, 100, 100, 3)
+    with pytest.raises(ValueError, match=r"values must have shape \(6,\), got \(3,\)"):
+        ops.dense_soft_newton(mdp, r, v[:3], *args)
+    with pytest.raises(ValueError, match=r"reward must have shape \(6, 2\), got \(6,\)"):
+        ops.dense_soft_newton(mdp, r[:, 0], v, *args)
+    with pytest.raises(ValueError, match="infinite-horizon"):
+        ops.dense_soft_newton(mdp.replace(horizon=5), r, v, *args)

@@ -438,6 +438,12 @@ def test_mdps_that_share_a_table_share_its_layout_which_goes_with_the_table():
     assert tables.layout_of(mdp.replace(initial=start)) is table
     assert tables.layout_of(mdp.replace(discount=0.5)) is table
     assert tables.layout_of(mdp.to(dtype=torch.float32)) is not table  # its own tensors
+    # Copies with their own probabilities (but the same successors) take their layouts
+    # with them when they go.
+    for _ in range(5):
+        tables.layout_of(mdp.to(dtype=torch.float32))
+    gc.collect()
+    assert len(tables._CACHE[id(mdp.next_state)]) == 1
     ref = weakref.ref(mdp.next_state)
     key = id(mdp.next_state)
     del mdp, table

@@ -124,3 +124,39 @@ def test_the_warm_starts_resume_exactly_and_read_the_earlier_form():
         old.set_extra_state({"values": [], "adjoint": [], "orders": [1]})
     with pytest.raises(ValueError, match="must be a list of tensors"):
         old.set_extra_state({"values": 3, "adjoint": []})
+
+
+def test_a_graph_differentiated_twice_records_its_adjoint_once():
+    mdp = gridworld(17, slip=0.2, discount=0.95).mdp
+    rewards = _rewards(mdp, 4)
+    module = SoftValueIteration(mdp, solver="sweeps")
+    _plan(module, rewards[:2])
+    leaf = rewards[2].clone().requires_grad_()
+    start_value = mdp.initial @ module(leaf).values
+    start_value.backward(retain_graph=True)
+    state = module.get_extra_state()  # (a checkpoint between the two backward passes)
+    start_value.backward()
+    again = module.get_extra_state()
+    assert len(state["adjoint"]) == len(again["adjoint"]) == 3
+    module(rewards[3])
+    record = module.get_extra_state()["adjoint"]
+    assert len(record) == 3
+    assert not torch.equal(record[0], record[1])  # one entry per call, not two
+
+
+def test_a_module_moved_between_forward_and_backward_keeps_one_dtype():
+    mdp = gridworld(17, slip=0.2, discount=0.95).mdp
+    rewards = _rewards(mdp, 4)
+    module = SoftValueIteration(mdp, solver="sweeps")
+    _plan(module, rewards[:3])
+    leaf = rewards[3].clone().requires_grad_()
+    start_value = mdp.initial @ module(leaf).values
+    module.to(torch.float32)
+    start_value.backward()
+    state = module.get_extra_state()
+    assert len(state["adjoint"]) == 4
+    assert all(u.dtype == torch.float32 for u in state["values"] + state["adjoint"])
+    fresh = SoftValueIteration(mdp.to(dtype=torch.float32), solver="sweeps")
+    fresh.set_extra_state(state)
+    module(rewards[0].float())
+    assert module.get_extra_state()["adjoint"][0].dtype == torch.float32

@@ -320,7 +320,18 @@ def dense_soft_newton(
     adjoint solve; None where the rule runs the reference instead, the loop of
     ``torch_irl.planning.newton.soft_newton`` (the definition; same iterates and stopping
     rule): a discount of 1, another dtype than float64, more than
-    :data:`NEWTON_COMPILED_MAX_STATES` states, or :func:`use_compiled` saying no."""
+    :data:`NEWTON_COMPILED_MAX_STATES` states, or :func:`use_compiled` saying no.
+
+    Raises:
+        ValueError: a finite horizon, or a reward or values of the wrong shape (the
+            compiled loop reads them without bounds checks).
+    """
+    if mdp.horizon is not None:
+        raise ValueError("Newton's method solves infinite-horizon problems (horizon None)")
+    shapes = {"reward": (mdp.n_states, mdp.n_actions), "values": (mdp.n_states,)}
+    for name, t in (("reward", reward), ("values", values)):
+        if tuple(t.shape) != shapes[name]:
+            raise ValueError(f"{name} must have shape {shapes[name]}, got {tuple(t.shape)}")
     if (
         mdp.discount >= 1
         or mdp.dtype != torch.float64

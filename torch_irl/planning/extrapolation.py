@@ -102,6 +102,13 @@ class Extrapolation:
         buffer[0] = solution
         self._count = min(count + 1, self.max_order + 1)
 
+    def copy(self) -> Extrapolation:
+        """An independent copy (its own buffer)."""
+        out = Extrapolation(self.max_order)
+        out.order, out._count, out._table = self.order, self._count, self._table
+        out._buffer = None if self._buffer is None else self._buffer.clone()
+        return out
+
     def reset(self) -> None:
         """Forget the solutions."""
         self._buffer = None

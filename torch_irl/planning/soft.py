@@ -493,12 +493,30 @@ class SoftValueIteration(nn.Module):
         # Shared with the backward pass of the last call, which writes its adjoint there.
         self._backward: dict[str, Any] = {}
 
+    def _pending(self) -> torch.Tensor | None:
+        """The adjoint of the last call's backward pass (the last one, if the graph was
+        differentiated twice), not yet in the record, in the MDP's dtype and device."""
+        solved = self._backward.get("adjoint")
+        return None if solved is None else solved.detach().to(self.mdp.prob)
+
     def _settle(self) -> None:
-        """Move the adjoint of a backward pass that ran since the last call into the
-        record of solutions."""
-        solved = self._backward.pop("adjoint", None)
+        """Move the last call's adjoint into the record of solutions: once per call, when
+        the next call starts (or the state is replaced), so that a graph differentiated
+        twice records its adjoint once."""
+        solved = self._pending()
+        self._backward.pop("adjoint", None)
         if solved is not None:
-            self._adjoints.update(solved.detach())
+            self._adjoints.update(solved)
+
+    def _adjoint_record(self) -> Extrapolation:
+        """The record of adjoint solutions with the pending one in it (a copy then): what
+        the next call will start from, without settling the current call."""
+        solved = self._pending()
+        if solved is None:
+            return self._adjoints
+        record = self._adjoints.copy()
+        record.update(solved)
+        return record
 
     @property
     def warm_values(self) -> torch.Tensor | None:
@@ -512,8 +530,8 @@ class SoftValueIteration(nn.Module):
 
     @property
     def warm_adjoint(self) -> torch.Tensor | None:
-        self._settle()
-        return self._adjoints.latest()
+        solved = self._pending()
+        return solved.clone() if solved is not None else self._adjoints.latest()
 
     @warm_adjoint.setter
     def warm_adjoint(self, u: torch.Tensor | None) -> None:
@@ -535,11 +553,11 @@ class SoftValueIteration(nn.Module):
 
     def get_extra_state(self) -> dict[str, Any]:
         """The warm starts, for ``state_dict``."""
-        self._settle()
+        adjoints = self._adjoint_record()
         return {
             "values": list(self._values.history),
-            "adjoint": list(self._adjoints.history),
-            "orders": [self._values.order, self._adjoints.order],
+            "adjoint": list(adjoints.history),
+            "orders": [self._values.order, adjoints.order],
         }
 
     def set_extra_state(self, state: Any) -> None:
@@ -625,8 +643,8 @@ class SoftValueIteration(nn.Module):
 
     def _apply(self, fn: Any, recurse: bool = True) -> SoftValueIteration:
         super()._apply(fn, recurse)
+        self._settle()  # (with the MDP as it was: the pending adjoint is in its dtype)
         self.mdp = self.mdp._map(fn)
-        self._settle()
         self._values.apply(fn)
         self._adjoints.apply(fn)
         return self

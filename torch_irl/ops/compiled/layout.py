@@ -199,8 +199,21 @@ def layout_of(mdp: TabularMDP) -> Layout:
         terminal=as_numpy(mdp.terminal),
         weight=np.zeros(0, dtype=as_numpy(mdp.prob).dtype),
     )
-    entries.append((weakref.ref(mdp.prob), weakref.ref(mdp.terminal), unrolled, table))
+    entry = (weakref.ref(mdp.prob), weakref.ref(mdp.terminal), unrolled, table)
+    entries.append(entry)
+    # A copy of the MDP with tensors of its own but the same successors (``mdp.to(dtype=...)``
+    # keeps the int64 ``next_state``) gets an entry of its own: it goes with those tensors.
+    weakref.finalize(mdp.prob, _drop, entries, entry)
+    weakref.finalize(mdp.terminal, _drop, entries, entry)
     return table
+
+
+def _drop(entries: list[tuple[Any, ...]], entry: tuple[Any, ...]) -> None:
+    """Remove ``entry`` from a cache list (a tensor it was built from has gone)."""
+    for i, e in enumerate(entries):
+        if e is entry:
+            del entries[i]
+            return
 
 
 def fits(mdp: TabularMDP) -> bool:
