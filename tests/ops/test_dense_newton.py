@@ -124,12 +124,20 @@ def test_a_tolerance_below_the_resolution_stalls_with_the_rules_warning():
     assert messages[0][0].split(" (a relative")[0] == messages[1][0].split(" (a relative")[0]
 
 
-def test_the_rule_runs_the_python_loop_where_the_compiled_one_does_not_apply():
-    m = random_dense_mdp(np.random.default_rng(5), 6, 2, gamma=0.9, branching=3)
+#: τ, tol, max_iters, max_steps, patience
+ARGS = (1.0, 1e-10, 100, 100, 3)
+
+
+def _six_states(seed: int):
+    """A 6-state MDP, its (S, A) reward and zero values."""
+    m = random_dense_mdp(np.random.default_rng(seed), 6, 2, gamma=0.9, branching=3)
     mdp = to_tabular(m)
-    r = mdp.check_reward(torch.tensor(m.r))
-    v = torch.zeros(6, dtype=torch.float64)
-    args = (1.0, 1e-10, 100, 100, 3)
+    return mdp, mdp.check_reward(torch.tensor(m.r)), torch.zeros(6, dtype=torch.float64)
+
+
+def test_the_rule_runs_the_python_loop_where_the_compiled_one_does_not_apply():
+    mdp, r, v = _six_states(5)
+    args = ARGS
     with ops.backend("compiled"):
         assert ops.dense_soft_newton(mdp, r, v, *args) is not None
         f32 = mdp.to(dtype=torch.float32)
@@ -149,11 +157,8 @@ def test_the_rule_runs_the_python_loop_where_the_compiled_one_does_not_apply():
 
 
 def test_bad_shapes_and_a_finite_horizon_are_refused():
-    m = random_dense_mdp(np.random.default_rng(7), 6, 2, gamma=0.9, branching=3)
-    mdp = to_tabular(m)
-    r = mdp.check_reward(torch.tensor(m.r))
-    v = torch.zeros(6, dtype=torch.float64)
-    args = (1.0, 1e-10, 100, 100, 3)
+    mdp, r, v = _six_states(7)
+    args = ARGS
     with pytest.raises(ValueError, match=r"values must have shape \(6,\), got \(3,\)"):
         ops.dense_soft_newton(mdp, r, v[:3], *args)
     with pytest.raises(ValueError, match=r"reward must have shape \(6, 2\), got \(6,\)"):

@@ -126,13 +126,19 @@ def test_the_warm_starts_resume_exactly_and_read_the_earlier_form():
         old.set_extra_state({"values": 3, "adjoint": []})
 
 
-def test_a_graph_differentiated_twice_records_its_adjoint_once():
+def _one_more_forward(planned: int):
+    """A 289-state module after ``planned`` solves with their gradients, one more forward
+    pass (no backward yet), its start value and the rewards."""
     mdp = gridworld(17, slip=0.2, discount=0.95).mdp
-    rewards = _rewards(mdp, 4)
+    rewards = _rewards(mdp, planned + 2)
     module = SoftValueIteration(mdp, solver="sweeps")
-    _plan(module, rewards[:2])
-    leaf = rewards[2].clone().requires_grad_()
-    start_value = mdp.initial @ module(leaf).values
+    _plan(module, rewards[:planned])
+    leaf = rewards[planned].clone().requires_grad_()
+    return mdp, module, mdp.initial @ module(leaf).values, rewards
+
+
+def test_a_graph_differentiated_twice_records_its_adjoint_once():
+    _, module, start_value, rewards = _one_more_forward(2)
     start_value.backward(retain_graph=True)
     state = module.get_extra_state()  # (a checkpoint between the two backward passes)
     start_value.backward()
@@ -145,12 +151,7 @@ def test_a_graph_differentiated_twice_records_its_adjoint_once():
 
 
 def test_a_module_moved_between_forward_and_backward_keeps_one_dtype():
-    mdp = gridworld(17, slip=0.2, discount=0.95).mdp
-    rewards = _rewards(mdp, 4)
-    module = SoftValueIteration(mdp, solver="sweeps")
-    _plan(module, rewards[:3])
-    leaf = rewards[3].clone().requires_grad_()
-    start_value = mdp.initial @ module(leaf).values
+    mdp, module, start_value, rewards = _one_more_forward(3)
     module.to(torch.float32)
     start_value.backward()
     state = module.get_extra_state()
