@@ -15,7 +15,7 @@ compared with it in the max norm, and the best order makes the next prediction. 
 prediction that would have been worse than the previous solution is therefore never used
 twice in a row, and a solver converges from any start, so the choice changes the number of
 sweeps, not the result beyond the solver's tolerance. On MaxEnt fits of slippery
-gridworlds (Adam, tol 1e-6) order 3 is chosen and cuts the sweeps a step by 40-50%
+gridworlds (Adam, tol 1e-6) order 3 is chosen and about halves the sweeps a step
 (docs/performance.md, "A MaxEnt fit at scale").
 """
 
