@@ -150,34 +150,21 @@ if numba is not None:
         return True
 
     @_jit
-    def _lu_solve(lu: Any, piv: Any, b: Any, transpose: bool) -> None:  # pragma: no cover
-        # x with A x = b (or Aᵀ x = b), in place in b, from _factor's A = P L U.
+    def _lu_solve(lu: Any, piv: Any, b: Any) -> None:  # pragma: no cover - compiled
+        # x with A x = b, in place in b, from _factor's A = P L U (the adjoint's Aᵀ solve
+        # is LAPACK's getrs with the same factors, planning.newton.PolicySystem).
         n = len(b)
-        if not transpose:
-            for k in range(n):
-                b[k], b[piv[k]] = b[piv[k]], b[k]
-            for k in range(n):
-                x = b[k]
-                for i in range(k + 1, n):
-                    b[i] -= lu[k, i] * x
-            for k in range(n - 1, -1, -1):
-                b[k] /= lu[k, k]
-                x = b[k]
-                for i in range(k):
-                    b[i] -= lu[k, i] * x
-            return
-        for k in range(n):  # Uᵀ y = b
-            acc = b[k]
-            for i in range(k):
-                acc -= lu[k, i] * b[i]
-            b[k] = acc / lu[k, k]
-        for k in range(n - 1, -1, -1):  # Lᵀ z = y
-            acc = b[k]
-            for i in range(k + 1, n):
-                acc -= lu[k, i] * b[i]
-            b[k] = acc
-        for k in range(n - 1, -1, -1):  # x = P z
+        for k in range(n):
             b[k], b[piv[k]] = b[piv[k]], b[k]
+        for k in range(n):
+            x = b[k]
+            for i in range(k + 1, n):
+                b[i] -= lu[k, i] * x
+        for k in range(n - 1, -1, -1):
+            b[k] /= lu[k, k]
+            x = b[k]
+            for i in range(k):
+                b[i] -= lu[k, i] * x
 
     @_jit
     def _soft_newton(
@@ -237,7 +224,7 @@ if numba is not None:
                 break
             for s in range(len(v)):
                 step[s] = image[s] - v[s]
-            _lu_solve(lu, piv, step, False)
+            _lu_solve(lu, piv, step)
             steps += 1
             for s in range(len(v)):
                 if not math.isfinite(step[s]):
