@@ -40,6 +40,7 @@ __all__ = [
     "axis",
     "fits",
     "layout_of",
+    "unrolled",
     "use_blocks",
 ]
 
@@ -100,9 +101,13 @@ def axis(mdp: TabularMDP, n: int) -> tuple[int, ...] | np.ndarray:
     so that one compiled kernel serves every size (each size costs a few seconds of
     compilation once). A finite horizon's kernels run all H steps in one call, so its table
     counts H times."""
-    if mdp.next_state.numel() * (mdp.horizon or 1) >= UNROLL_MIN_ENTRIES:
-        return (0,) * n
-    return np.zeros(n, np.int8)
+    return (0,) * n if unrolled(mdp) else np.zeros(n, np.int8)
+
+
+def unrolled(mdp: TabularMDP) -> bool:
+    """Whether :func:`axis` gives the kernels constant-length axes: a table of
+    :data:`UNROLL_MIN_ENTRIES` entries or more, a finite horizon's counted H times."""
+    return mdp.next_state.numel() * (mdp.horizon or 1) >= UNROLL_MIN_ENTRIES
 
 
 def use_blocks(mdp: TabularMDP) -> bool:
@@ -145,14 +150,14 @@ def layout_of(mdp: TabularMDP) -> Layout:
     order of their pairs). By blocks (:func:`use_blocks`): both as entries in blocks of
     rows, sorted by column within a block, with their rows within the block as uint16
     (10 bytes an entry in float32 instead of 8)."""
-    unrolled = isinstance(axis(mdp, 1), tuple)
+    constant_axes = unrolled(mdp)  # (every call checks it: no axis built for it)
     key = id(mdp.next_state)
     if key not in _CACHE:
         _CACHE[key] = []
         weakref.finalize(mdp.next_state, _CACHE.pop, key, None)
     entries = _CACHE[key]
-    for prob, terminal, axes, cached in entries:
-        if prob() is mdp.prob and terminal() is mdp.terminal and axes == unrolled:
+    for prob, terminal, unrolled_axes, cached in entries:
+        if prob() is mdp.prob and terminal() is mdp.terminal and unrolled_axes == constant_axes:
             return cached
     n_states, n_actions, n_succ = mdp.next_state.shape
     n_pairs = n_states * n_actions
@@ -199,7 +204,7 @@ def layout_of(mdp: TabularMDP) -> Layout:
         terminal=as_numpy(mdp.terminal),
         weight=np.zeros(0, dtype=as_numpy(mdp.prob).dtype),
     )
-    entry = (weakref.ref(mdp.prob), weakref.ref(mdp.terminal), unrolled, table)
+    entry = (weakref.ref(mdp.prob), weakref.ref(mdp.terminal), constant_axes, table)
     entries.append(entry)
     # A copy of the MDP with tensors of its own but the same successors (``mdp.to(dtype=...)``
     # keeps the int64 ``next_state``) gets an entry of its own: it goes with those tensors.
