@@ -17,7 +17,11 @@ are what the package calls; each asks :func:`use_compiled` once and runs one of 
 - ``check_policy`` (``TabularMDP.check_policy`` with its row checks in one compiled pass);
 - ``dense_soft_newton``: Newton's method on a small discounted soft Bellman equation in one
   compiled call. It has no torch twin: its definition is the loop of
-  ``torch_irl.planning.newton.soft_newton``, which runs where this returns None.
+  ``torch_irl.planning.newton.soft_newton``, which runs where this returns None;
+- ``linear_maxent_step``: a whole step of MaxEnt IRL for a linear reward with Adam on such
+  an MDP in one compiled call (``torch_irl.trainers.fused``). Its definition is the
+  trainer's step through the planner, autograd and ``torch.optim.Adam``, which runs where
+  this returns None.
 
 The rule (:func:`use_compiled`): an op runs compiled when the compiled backend is active
 (Numba installed, ``TORCH_IRL_KERNELS=torch`` not set in the environment, not overridden by
@@ -40,7 +44,7 @@ import torch
 
 from torch_irl.mdp import PROB_ATOL, TabularMDP
 from torch_irl.ops import compiled, reference
-from torch_irl.ops.compiled import DenseNewton
+from torch_irl.ops.compiled import DenseNewton, LinearMaxEntStep
 from torch_irl.ops.compiled.layout import fits
 from torch_irl.ops.reference import q_values, soft_values
 
@@ -58,6 +62,7 @@ __all__ = [
     "dense_soft_newton",
     "expected_next",
     "finite_occupancy",
+    "linear_maxent_step",
     "log_softmax",
     "log_softmax_backward",
     "occupancy_operator",
@@ -341,4 +346,75 @@ def dense_soft_newton(
         return None
     return compiled.dense_soft_newton(
         mdp, reward, values, temperature, tol, max_iters, max_steps, patience
+    )
+
+
+def linear_maxent_step(
+    mdp: TabularMDP,
+    features: torch.Tensor,
+    params: tuple[torch.Tensor, torch.Tensor | None],
+    grads: tuple[torch.Tensor, torch.Tensor | None],
+    moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
+    expert: torch.Tensor,
+    solution: tuple[torch.Tensor, torch.Tensor],
+    planner: tuple[float, float, int, int, int],
+    objective: tuple[float, float, float, float],
+    adam: tuple[float, float, float, float, float, float, float],
+) -> LinearMaxEntStep | None:
+    """One step of MaxEnt IRL (``torch_irl.trainers.maxent``) for the linear state reward
+    r = Φw (+ b) with Adam, in one compiled call: the reward, Newton's method (the loop of
+    :func:`dense_soft_newton`) from the warm start ``solution[0]``, the visitation
+    D = π·u with (I − γ P_π)ᵀ u = p₀ (``mdp.initial``), the gradient of the scaled dual
+    Φᵀ(D − μ̃)/scale with the penalty's, clipping and one step of ``torch.optim.Adam``.
+
+    ``params`` (w, and b or None) and ``moments`` (Adam's exp_avg and exp_avg_sq of w, then
+    of b) are updated in place, ``grads`` (tensors shaped as the parameters) receive the
+    clipped gradient, and ``solution`` (two (S,) tensors) the new V and u; ``planner`` is
+    (τ, tol, max_iters, Newton's max steps, patience), ``objective`` (scale, λ₁, λ₂, the
+    clipping norm or 0), ``adam`` (1 − β1, β2, 1 − β2, lr/(1 − β1ᵗ), √(1 − β2ᵗ), eps,
+    weight decay) for the step t being taken.
+
+    Returns None, changing nothing, where the reference step runs instead: where
+    :func:`dense_soft_newton` would not run compiled (a discount of 1, a finite horizon,
+    another dtype than float64, more than :data:`NEWTON_COMPILED_MAX_STATES` states, the
+    rule of :func:`use_compiled`), for (S, A, F) features or a tensor written in place that
+    is not contiguous, and where the step meets what the reference warns or raises about
+    (a non-finite reward, loss, gradient or parameter, a solve that does not converge).
+
+    Raises:
+        ValueError: tensors of shapes that do not fit together (the kernel reads them
+            without bounds checks).
+    """
+    n, n_features = mdp.n_states, features.shape[-1]
+    weight, bias = params
+    written = [weight, moments[0], moments[1], grads[0], *solution]
+    shapes: list[tuple[int, ...]] = [(n_features,), (n_features,), (n_features,)]
+    shapes += [(n_features,), (n,), (n,)]
+    names = ["weight", "exp_avg", "exp_avg_sq", "gradient", "values", "adjoint"]
+    if bias is not None:
+        extra = [bias, moments[2], moments[3], grads[1]]
+        present = [t for t in extra if t is not None]
+        if len(present) < len(extra):
+            raise ValueError("the bias's moments or gradient are missing (the reward has a bias)")
+        written += present
+        shapes += [()] * 4
+        names += ["bias", "bias's exp_avg", "bias's exp_avg_sq", "bias's gradient"]
+    tensors = [features, expert, *written]
+    for name, t, shape in zip(
+        ["features", "expert", *names], tensors, [(n, n_features), (n,), *shapes], strict=True
+    ):
+        if tuple(t.shape) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+    if (
+        features.ndim != 2
+        or mdp.horizon is not None
+        or mdp.discount >= 1
+        or mdp.dtype != torch.float64
+        or n > NEWTON_COMPILED_MAX_STATES
+        or not all(t.is_contiguous() for t in written)  # (written through views)
+        or not use_compiled(*tensors, mdp=mdp, autograd=False)
+    ):
+        return None
+    return compiled.linear_maxent_step(
+        mdp, features, params, grads, moments, expert, solution, planner, objective, adam
     )

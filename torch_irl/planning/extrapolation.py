@@ -102,6 +102,14 @@ class Extrapolation:
         buffer[0] = solution
         self._count = min(count + 1, self.max_order + 1)
 
+    def newest(self) -> torch.Tensor | None:
+        """The tensor that holds the newest solution, for a solve that replaces it in
+        place: for a record of order 0 (``max_order`` 0) that holds one, writing the new
+        solution into it is what :meth:`update` does; None otherwise."""
+        if self.max_order or self._buffer is None or self._count == 0:
+            return None
+        return self._buffer[0]
+
     def copy(self) -> Extrapolation:
         """An independent copy (its own buffer)."""
         out = Extrapolation(self.max_order)

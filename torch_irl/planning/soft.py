@@ -613,18 +613,47 @@ class SoftValueIteration(nn.Module):
         ):
             record.load_state_dict({"history": records[key], "order": order})
 
-    def forward(self, reward: torch.Tensor) -> PlanningResult:
-        warm = self.warm_start and self.mdp.horizon is None
+    def next_start(self) -> tuple[torch.Tensor | None, dict[str, Any]]:
+        """The start of the next solve: its warm-start values (None: from zeros) and a new
+        dict for the solve's ``info`` (holding the adjoint's warm start under
+        ``"warm_adjoint"``), once the last call's adjoint is in the record. A call begins
+        so, and a solve made outside the module (the compiled MaxEnt step,
+        ``torch_irl.trainers.fused``) begins so too and ends with :meth:`record`."""
+        if not (self.warm_start and self.mdp.horizon is None):
+            return None, {}
+        self._settle()
         info: dict[str, Any] = {}
-        values = None
-        if warm:
-            self._settle()
-            start = self._adjoints.predict()
-            if start is not None:
-                info["warm_adjoint"] = start
-            values = self._values.predict()
+        start = self._adjoints.predict()
+        if start is not None:
+            info["warm_adjoint"] = start
+        return self._values.predict(), info
+
+    def solution_in_place(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The (S,) tensors that hold the last solution and the last adjoint, for a solve
+        that reads its warm start there and writes its own solution and adjoint over them
+        (the compiled MaxEnt step, ``torch_irl.trainers.fused``), which is then what
+        :meth:`next_start`, a solve and :meth:`record` would have left; None where that is
+        not so (no warm starts, or none yet, or an extrapolated record): then those."""
+        if not (self.warm_start and self.mdp.horizon is None):
+            return None
+        self._settle()
+        values, adjoint = self._values.newest(), self._adjoints.newest()
+        if values is None or adjoint is None:
+            return None
+        self._backward = {"adjoint_iters": 1}
+        return values, adjoint
+
+    def record(self, values: torch.Tensor, info: dict[str, Any]) -> None:
+        """Keep a solve begun by :meth:`next_start`: its (S,) ``values`` (with warm starts)
+        and its ``info``, whose ``"adjoint"`` (S,) and ``"adjoint_iters"`` are the backward
+        pass's (filled in when it runs, or by the caller)."""
         # A new dict per call: a backward pass of an earlier graph cannot overwrite it.
         self._backward = info
+        if self.warm_start and self.mdp.horizon is None:
+            self._values.update(values.detach())
+
+    def forward(self, reward: torch.Tensor) -> PlanningResult:
+        values, info = self.next_start()
         result = soft_value_iteration(
             self.mdp,
             reward,
@@ -637,8 +666,7 @@ class SoftValueIteration(nn.Module):
             solver=self.solver,
             info=info,
         )
-        if warm:
-            self._values.update(result.values.detach())
+        self.record(result.values, info)
         return result
 
     def _apply(self, fn: Any, recurse: bool = True) -> SoftValueIteration:

@@ -49,6 +49,7 @@ from torch_irl.planning import (
 )
 from torch_irl.planning.path_maxent import check_path_mdp
 from torch_irl.rewards import check_reward_model
+from torch_irl.trainers.fused import linear_step
 from torch_irl.trainers.loop import TrainingLoop
 from torch_irl.trainers.protocol import Logger, RewardResult, check_arguments
 
@@ -383,6 +384,27 @@ class ExpertVisitation:
         )
 
 
+def _step_metrics(
+    loss: float,
+    grad_norm: float,
+    objective: float,
+    gaps: tuple[float, float],
+    spread: float,
+    planner: dict[str, float],
+) -> dict[str, float]:
+    """A step's metrics (docs/algorithms/maxent.md#logged-metrics): the loss, the gradient's norm,
+    the dual objective, ‖μ̃ − D‖₁ and ‖μ̃ − D‖∞, the reward's range, the planner's."""
+    return {
+        "train/loss": loss,
+        "train/grad_norm": grad_norm,
+        "irl/objective": objective,
+        "irl/visitation_gap_l1": gaps[0],
+        "irl/visitation_gap_linf": gaps[1],
+        "irl/reward_range": spread,
+        **planner,
+    }
+
+
 class MaxEntResult(RewardResult):
     """What :meth:`MaxEntIRL.fit` returns: ``reward`` (S,) or (S, A), ``policy`` its
     soft-optimal (classic mode: greedy) policy, ``history``, ``converged`` (the visitation gap
@@ -529,17 +551,8 @@ class MaxEntIRL(TrainingLoop[MaxEntResult]):
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
             if not metrics:  # LBFGS evaluates several times; keep the first (at θ_k)
                 abs_gap = gap.abs()
-                metrics.update(
-                    {
-                        "train/loss": loss,
-                        "train/grad_norm": grad_norm,
-                        "irl/objective": objective,
-                        "irl/visitation_gap_l1": float(abs_gap.sum()),
-                        "irl/visitation_gap_linf": float(abs_gap.max()),
-                        "irl/reward_range": spread,
-                        **info,
-                    }
-                )
+                gaps = float(abs_gap.sum()), float(abs_gap.max())
+                metrics.update(_step_metrics(loss, grad_norm, objective, gaps, spread, info))
             return loss
 
         return closure
@@ -553,14 +566,25 @@ class MaxEntIRL(TrainingLoop[MaxEntResult]):
                 good step), or a divergence rule (they are the best step's).
         """
         metrics: dict[str, float] = {}
-        closure = self._closure(metrics)
         snapshot = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
         try:
-            self.optimizer.step(closure)
-            # An optimiser may step to non-finite parameters after its last evaluation
-            # (LBFGS moves without re-evaluating).
-            if not all(bool(torch.isfinite(p).all()) for p in self.model.parameters()):
-                raise self._diverged("the optimiser stepped to non-finite parameters")
+            taken = linear_step(self, self._scale)
+            if taken is not None:  # (the same step in one compiled call: trainers.fused)
+                info = {
+                    "planner/n_iters": float(taken.n_iters),
+                    "planner/converged": 1.0,
+                    "planner/adjoint_iters": 1.0,
+                }
+                gaps = taken.gap_l1, taken.gap_linf
+                metrics = _step_metrics(
+                    taken.loss, taken.grad_norm, taken.objective, gaps, taken.reward_range, info
+                )
+            else:
+                self.optimizer.step(self._closure(metrics))
+                # An optimiser may step to non-finite parameters after its last evaluation
+                # (LBFGS moves without re-evaluating).
+                if not all(bool(torch.isfinite(p).all()) for p in self.model.parameters()):
+                    raise self._diverged("the optimiser stepped to non-finite parameters")
         except TrainingDiverged:
             self.model.load_state_dict(snapshot)
             raise

@@ -34,6 +34,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DenseNewton",
+    "LinearMaxEntStep",
     "OccupancyOperator",
     "anderson_differences",
     "available",
@@ -41,6 +42,7 @@ __all__ = [
     "dense_soft_newton",
     "expected_next",
     "finite_occupancy",
+    "linear_maxent_step",
     "log_softmax",
     "log_softmax_backward",
     "push",
@@ -370,6 +372,94 @@ def dense_soft_newton(
         float(stats[4]),
         lu.T if factored else None,  # (lu[j, i] = A[i, j]: its transpose is column-major A)
         pivots if factored else None,
+    )
+
+
+@dataclass(frozen=True)
+class LinearMaxEntStep:
+    """What :func:`linear_maxent_step` reports of a step it took (the parameters, their
+    gradients, Adam's moments and the solution are written in place).
+
+    Attributes:
+        n_iters, newton_steps: the solve's backups and Newton steps.
+        objective: the dual r·μ̃ − p₀·V at the reward before the step.
+        loss: −objective / scale + the penalty.
+        grad_norm: the gradient's norm before clipping.
+        gap_l1, gap_linf: ‖μ̃ − D‖₁ and ‖μ̃ − D‖∞.
+        reward_range: max r − min r.
+    """
+
+    n_iters: int
+    newton_steps: int
+    objective: float
+    loss: float
+    grad_norm: float
+    gap_l1: float
+    gap_linf: float
+    reward_range: float
+
+
+_NO_BIAS = np.zeros(0)
+
+
+def linear_maxent_step(
+    mdp: TabularMDP,
+    features: torch.Tensor,
+    params: tuple[torch.Tensor, torch.Tensor | None],
+    grads: tuple[torch.Tensor, torch.Tensor | None],
+    moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
+    expert: torch.Tensor,
+    solution: tuple[torch.Tensor, torch.Tensor],
+    planner: tuple[float, float, int, int, int],
+    objective: tuple[float, float, float, float],
+    adam: tuple[float, float, float, float, float, float, float],
+) -> LinearMaxEntStep | None:
+    """One MaxEnt step for the linear reward r = Φw (+ b) with Adam, in one call (see
+    ``torch_irl.ops.linear_maxent_step``); None where the step needs the reference (the
+    parameters, moments and solution are then untouched)."""
+    weight, bias = params
+    stats = np.empty(10)
+    temperature, tol, max_iters, max_steps, patience = planner
+    m_w, v_w, m_b, v_b = moments
+
+    def view(t: torch.Tensor | None) -> np.ndarray:  # (a 0-d bias as a 1-vector)
+        return _NO_BIAS if t is None else t.detach().view(-1).numpy()
+
+    dense._linear_maxent_step(
+        mdp.next_state.numpy(),
+        mdp.prob.numpy(),
+        mdp.terminal.numpy(),
+        mdp.allowed.numpy(),
+        float(mdp.discount),
+        np.array([temperature, tol, _EPS64, max_iters, max_steps, patience], dtype=np.float64),
+        solution[0].numpy(),
+        solution[1].numpy(),
+        as_numpy(features),
+        view(weight),
+        view(bias),
+        as_numpy(expert),
+        as_numpy(mdp.initial),
+        np.array(objective, dtype=np.float64),
+        np.array(adam, dtype=np.float64),
+        view(m_w),
+        view(v_w),
+        view(m_b),
+        view(v_b),
+        view(grads[0]),
+        view(grads[1]),
+        stats,
+    )
+    if stats[0] != 1.0:
+        return None
+    return LinearMaxEntStep(
+        int(stats[2]),
+        int(stats[3]),
+        float(stats[4]),
+        float(stats[5]),
+        float(stats[6]),
+        float(stats[7]),
+        float(stats[8]),
+        float(stats[9]),
     )
 
 

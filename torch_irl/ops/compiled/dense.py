@@ -167,6 +167,25 @@ if numba is not None:
                 b[i] -= lu[k, i] * x
 
     @_jit
+    def _lu_solve_transposed(lu: Any, piv: Any, b: Any) -> None:  # pragma: no cover - compiled
+        # x with Aᵀ x = b, in place in b, from _factor's P A = L U: Aᵀ = Uᵀ Lᵀ P, so Uᵀ y = b
+        # (forward), Lᵀ z = y (backward, unit diagonal), x = Pᵀ z (the interchanges in
+        # reverse order); each triangle read along lu's rows, where its columns lie.
+        n = len(b)
+        for k in range(n):
+            x = b[k]
+            for i in range(k):
+                x -= lu[k, i] * b[i]
+            b[k] = x / lu[k, k]
+        for k in range(n - 1, -1, -1):
+            x = b[k]
+            for i in range(k + 1, n):
+                x -= lu[k, i] * b[i]
+            b[k] = x
+        for k in range(n - 1, -1, -1):
+            b[k], b[piv[k]] = b[piv[k]], b[k]
+
+    @_jit
     def _soft_newton(
         next_state: Any,
         prob: Any,
@@ -242,3 +261,204 @@ if numba is not None:
         stats[3] = delta
         stats[4] = size
         stats[5] = factored
+
+    @_jit
+    def _adam(
+        p: Any, g: Any, m: Any, v: Any, out: Any, hyper: Any
+    ) -> bool:  # pragma: no cover - compiled
+        # One step of torch.optim.Adam (single tensor; amsgrad and maximize off, weight
+        # decay added to the gradient) from p, g, m, v into out[0] (p), out[1] (m), out[2]
+        # (v); hyper: 1 − β1, β2, 1 − β2, lr/(1 − β1ᵗ), √(1 − β2ᵗ), eps, weight decay.
+        # Whether every new parameter is finite.
+        lerp, beta2, rest2, step_size, root2, eps, decay = (
+            hyper[0],
+            hyper[1],
+            hyper[2],
+            hyper[3],
+            hyper[4],
+            hyper[5],
+            hyper[6],
+        )
+        finite = True
+        for i in range(len(p)):
+            x = g[i] + decay * p[i] if decay != 0.0 else g[i]
+            mi = m[i] + lerp * (x - m[i])  # (torch's lerp for a weight below 1/2)
+            vi = v[i] * beta2 + rest2 * x * x
+            pi = p[i] + -step_size * (mi / (math.sqrt(vi) / root2 + eps))
+            out[0, i], out[1, i], out[2, i] = pi, mi, vi
+            finite = finite and math.isfinite(pi)
+        return finite
+
+    @_jit
+    def _penalised(p: Any, grad: Any, l1: float, l2: float) -> float:  # pragma: no cover
+        # λ₁‖p‖₁ + λ₂‖p‖² of one parameter, its gradient added to grad (∂|x| = sign x, 0 at
+        # 0, as autograd's).
+        total = 0.0
+        if l1 != 0.0:
+            acc = 0.0
+            for i in range(len(p)):
+                acc += abs(p[i])
+            total += l1 * acc
+        if l2 != 0.0:
+            acc = 0.0
+            for i in range(len(p)):
+                acc += p[i] * p[i]
+            total += l2 * acc
+        if l1 != 0.0 or l2 != 0.0:
+            for i in range(len(p)):
+                sign = 1.0 if p[i] > 0 else (-1.0 if p[i] < 0 else 0.0)
+                grad[i] += l1 * sign + l2 * (2.0 * p[i])
+        return total
+
+    @_jit
+    def _linear_maxent_step(
+        next_state: Any,
+        prob: Any,
+        terminal: Any,
+        allowed: Any,
+        gamma: float,
+        planner: Any,
+        values: Any,
+        adjoint: Any,
+        features: Any,
+        weight: Any,
+        bias: Any,
+        expert: Any,
+        start: Any,
+        objective: Any,
+        adam: Any,
+        m_w: Any,
+        v_w: Any,
+        m_b: Any,
+        v_b: Any,
+        grad_w: Any,
+        grad_b: Any,
+        stats: Any,
+    ) -> None:  # pragma: no cover - compiled
+        # One step of MaxEntIRL for r = Φw (+ b) with Adam (trainers.fused): the reward,
+        # Newton's method from the warm start ``values`` (_soft_newton), the visitation
+        # D = π·u with (I − γP_π)ᵀ u = p₀, the gradient Φᵀ(D − μ̃)/scale (+ the
+        # penalty's), clipping, and Adam. planner: τ, tol, eps, max_iters, max_steps,
+        # patience; objective: scale, λ₁, λ₂, the clipping norm (≤ 0: none); m_*, v_*:
+        # Adam's moments. Where the step completes (stats[0] = 1) the parameters and
+        # moments take their new values and ``values`` and ``adjoint`` the solution V and
+        # u; anything the reference would warn or raise about (a non-finite reward, loss,
+        # gradient or parameter, a solve that did not converge) leaves all of them as they
+        # were, stats[0] = 0.
+        # stats: done, Newton's status, backups, Newton steps, objective, loss, gradient
+        # norm, ‖μ̃ − D‖₁, ‖μ̃ − D‖∞, max r − min r.
+        n_states, n_actions, _ = next_state.shape
+        stats[0] = 0.0
+        r = np.empty(n_states)
+        low, high = np.inf, -np.inf
+        for s in range(n_states):
+            acc = 0.0
+            for f in range(len(weight)):
+                acc += features[s, f] * weight[f]
+            if len(bias):
+                acc += bias[0]
+            if not math.isfinite(acc):
+                return
+            r[s] = acc
+            low, high = min(low, acc), max(high, acc)
+        reward = np.empty((n_states, n_actions))
+        for s in range(n_states):
+            for a in range(n_actions):
+                reward[s, a] = r[s] if allowed[s, a] else -np.inf
+        q = np.empty((n_states, n_actions))
+        log_pi = np.empty((n_states, n_actions))
+        lu = np.empty((n_states, n_states))
+        piv = np.empty(n_states, dtype=np.int32)
+        newton = np.empty(6)
+        v = values.copy()  # (the iterates)
+        image = np.empty(n_states)
+        _soft_newton(
+            next_state,
+            prob,
+            reward,
+            terminal,
+            gamma,
+            planner[0],
+            planner[1],
+            planner[2],
+            int(planner[3]),
+            int(planner[4]),
+            int(planner[5]),
+            v,
+            image,
+            q,
+            log_pi,
+            lu,
+            piv,
+            newton,
+        )
+        stats[1], stats[2], stats[3] = newton[0], newton[1], newton[2]
+        if newton[0] != CONVERGED or newton[5] == 0.0:
+            return
+        u = np.empty(n_states)
+        for s in range(n_states):
+            u[s] = 0.0 if terminal[s] else start[s]
+        _lu_solve_transposed(lu, piv, u)
+        scale = objective[0]
+        g = np.empty(n_states)
+        matched = 0.0
+        start_value = 0.0
+        gap_l1 = 0.0
+        gap_linf = 0.0
+        for s in range(n_states):
+            d = 0.0
+            if not terminal[s]:
+                for a in range(n_actions):
+                    d += math.exp(log_pi[s, a]) * u[s]
+            gap = expert[s] - d
+            g[s] = -gap / scale
+            matched += r[s] * expert[s]
+            start_value += start[s] * image[s]
+            gap_l1 += abs(gap)
+            gap_linf = max(gap_linf, abs(gap))
+        dual = matched - start_value
+        loss = -dual / scale
+        for f in range(len(weight)):
+            acc = 0.0
+            for s in range(n_states):
+                acc += features[s, f] * g[s]
+            grad_w[f] = acc
+        if len(bias):
+            acc = 0.0
+            for s in range(n_states):
+                acc += g[s]
+            grad_b[0] = acc
+        loss += _penalised(weight, grad_w, objective[1], objective[2])
+        loss += _penalised(bias, grad_b, objective[1], objective[2])
+        norm = 0.0
+        for f in range(len(weight)):
+            norm += grad_w[f] * grad_w[f]
+        for i in range(len(bias)):
+            norm += grad_b[i] * grad_b[i]
+        norm = math.sqrt(norm)
+        if not (math.isfinite(loss) and math.isfinite(norm)):
+            return
+        clip = objective[3]
+        if clip > 0.0:
+            coef = min(clip / (norm + 1e-6), 1.0)  # (torch.nn.utils.clip_grad_norm_)
+            for f in range(len(weight)):
+                grad_w[f] *= coef
+            for i in range(len(bias)):
+                grad_b[i] *= coef
+        new_w = np.empty((3, len(weight)))
+        new_b = np.empty((3, len(bias)))
+        if not _adam(weight, grad_w, m_w, v_w, new_w, adam):
+            return
+        if not _adam(bias, grad_b, m_b, v_b, new_b, adam):
+            return
+        weight[:] = new_w[0]
+        m_w[:] = new_w[1]
+        v_w[:] = new_w[2]
+        bias[:] = new_b[0]
+        m_b[:] = new_b[1]
+        v_b[:] = new_b[2]
+        values[:] = image
+        adjoint[:] = u
+        stats[0] = 1.0
+        stats[4], stats[5], stats[6] = dual, loss, norm
+        stats[7], stats[8], stats[9] = gap_l1, gap_linf, high - low

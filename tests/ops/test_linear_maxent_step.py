@@ -1,0 +1,122 @@
+"""``ops.linear_maxent_step``, MaxEnt's step in one compiled call, at the op's edge: the
+shapes it refuses, where it declines, and that a declined step writes nothing. (Its
+results against the reference step: tests/trainers/test_fused.py.)"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import to_tabular
+from oracles import random_dense_mdp
+
+from torch_irl import ops
+
+pytestmark = pytest.mark.skipif(
+    not ops.compiled.available(), reason="the compiled backend needs Numba"
+)
+
+S, F = 12, 4
+
+
+def arguments(seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    mdp = to_tabular(random_dense_mdp(rng, S, 3, gamma=0.9, branching=3, n_terminal=1))
+    z = torch.zeros
+    return {
+        "mdp": mdp,
+        "features": torch.tensor(rng.normal(size=(S, F))),
+        "params": (torch.tensor(rng.normal(size=F)), None),
+        "grads": (z(F, dtype=torch.float64), None),
+        "moments": (z(F, dtype=torch.float64), z(F, dtype=torch.float64), None, None),
+        "expert": torch.full((S,), 0.5, dtype=torch.float64),
+        "solution": (z(S, dtype=torch.float64), z(S, dtype=torch.float64)),
+        "planner": (1.0, 1e-10, 100, 100, 3),
+        "objective": (6.0, 0.0, 0.0, 0.0),
+        "adam": (0.1, 0.999, 0.001, 0.05 / 0.1, (1 - 0.999) ** 0.5, 1e-8, 0.0),
+    }
+
+
+def written(args: dict) -> list[torch.Tensor]:
+    return [args["params"][0], *args["moments"][:2], *args["solution"]]
+
+
+def test_a_step_writes_the_parameters_moments_and_solution():
+    args = arguments()
+    before = [t.clone() for t in written(args)]
+    taken = ops.linear_maxent_step(**args)
+    assert taken is not None and taken.n_iters >= 1
+    assert all(not torch.equal(a, b) for a, b in zip(before, written(args), strict=True))
+
+
+@pytest.mark.parametrize(
+    ("name", "change"),
+    [
+        ("features", lambda a: {"features": a["features"][:-1]}),
+        ("weight", lambda a: {"params": (a["params"][0][:-1], None)}),
+        ("expert", lambda a: {"expert": a["expert"][:-1]}),
+        ("exp_avg", lambda a: {"moments": (a["moments"][0][:-1], *a["moments"][1:])}),
+        ("values", lambda a: {"solution": (a["solution"][0][:-1], a["solution"][1])}),
+        ("gradient", lambda a: {"grads": (a["grads"][0][:-1], None)}),
+    ],
+)
+def test_shapes_that_do_not_fit_are_refused_by_name(name, change):
+    args = arguments()
+    args.update(change(args))
+    with pytest.raises(ValueError, match=f"^{name} must have shape"):
+        ops.linear_maxent_step(**args)
+
+
+def test_a_bias_without_its_moments_is_refused():
+    args = arguments()
+    args["params"] = (args["params"][0], torch.zeros((), dtype=torch.float64))
+    with pytest.raises(ValueError, match="bias"):
+        ops.linear_maxent_step(**args)
+
+
+def declined(kind: str) -> dict:
+    args = arguments()
+    if kind == "non-finite reward":
+        args["params"][0][1] = float("inf")
+    elif kind == "unconverged solve":
+        args["planner"] = (1.0, 1e-10, 1, 100, 3)  # one backup: not converged
+    elif kind == "non-contiguous moment":
+        m = torch.zeros(F, 2, dtype=torch.float64)[:, 0]
+        args["moments"] = (m, *args["moments"][1:])
+    elif kind == "reference backend":
+        pass
+    elif kind == "finite horizon":
+        args["mdp"] = args["mdp"].replace(horizon=5)
+    elif kind == "float32":
+        args = {
+            k: (
+                v.to(dtype=torch.float32)
+                if k == "mdp"
+                else tuple(t.float() if t is not None else None for t in v)
+                if isinstance(v, tuple) and k not in ("planner", "objective", "adam")
+                else v.float()
+                if isinstance(v, torch.Tensor)
+                else v
+            )
+            for k, v in args.items()
+        }
+    return args
+
+
+@pytest.mark.parametrize(
+    "kind",
+    [
+        "non-finite reward",
+        "unconverged solve",
+        "non-contiguous moment",
+        "reference backend",
+        "finite horizon",
+        "float32",
+    ],
+)
+def test_a_declined_step_writes_nothing(kind):
+    args = declined(kind)
+    before = [t.clone() for t in written(args)]
+    with ops.backend("reference" if kind == "reference backend" else "compiled"):
+        assert ops.linear_maxent_step(**args) is None
+    assert all(torch.equal(a, b) for a, b in zip(before, written(args), strict=True))

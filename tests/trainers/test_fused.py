@@ -1,0 +1,303 @@
+"""MaxEnt's compiled step (``torch_irl.trainers.fused``) against its definition, the
+reference step through the planner, autograd and ``torch.optim.Adam``: the same rewards,
+metrics, optimiser state and planner state over hundreds of steps, with a bias, penalties,
+clipping and Adam's options; exact resumption; and the settings where the reference runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import to_tabular
+from oracles import discounted_occupancy, random_dense_mdp
+
+from torch_irl import LinearReward, MaxEntConfig, MaxEntIRL, MLPReward, ops
+from torch_irl.envs import gridworld
+from torch_irl.planning import soft_value_iteration, state_visitation
+from torch_irl.trainers import fused, maxent
+from torch_irl.trainers.maxent import ExpertVisitation, TrainingDiverged
+
+pytestmark = pytest.mark.skipif(
+    not ops.compiled.available(), reason="the compiled step needs Numba"
+)
+
+
+def random_problem(seed: int, *, S: int = 30, F: int = 6, n_terminal: int = 2):
+    """A random MDP with terminal states and disallowed actions, (S, F) features and the
+    exact visitation of a soft-optimal policy under a reward outside the features' span."""
+    rng = np.random.default_rng(seed)
+    m = random_dense_mdp(rng, S, 3, gamma=0.95, branching=4, n_terminal=n_terminal, disallow=0.2)
+    mdp = to_tabular(m)
+    features = torch.tensor(rng.normal(size=(S, F)))
+    truth = torch.tensor(rng.normal(size=S))
+    policy = soft_value_iteration(mdp, truth).policy
+    return mdp, features, ExpertVisitation(state_visitation(mdp, policy), mdp.initial)
+
+
+def gridworld_problem():
+    world = gridworld(
+        5,
+        slip=0.1,
+        cell_rewards=torch.randn(
+            5, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(0)
+        ),
+        discount=0.9,
+    )
+    mdp = world.mdp
+    policy = soft_value_iteration(mdp, world.true_reward).policy
+    return mdp, world.features, ExpertVisitation(state_visitation(mdp, policy), mdp.initial)
+
+
+class Counter:
+    """Wraps ``ops.linear_maxent_step`` (as ``fused`` calls it) and counts the steps it took."""
+
+    def __init__(self, monkeypatch):
+        self.taken = 0
+        real = ops.linear_maxent_step
+
+        def counted(*args, **kwargs):
+            out = real(*args, **kwargs)
+            self.taken += out is not None
+            return out
+
+        monkeypatch.setattr(fused.ops, "linear_maxent_step", counted)
+
+
+def trainer(problem, *, bias=False, optimizer=None, **config):
+    mdp, features, expert = problem
+    model = LinearReward(features.shape[-1], bias=bias)
+    cfg = MaxEntConfig(**{"max_steps": 300, "tol": 0.0, "lr": 0.05, **config})
+    t = MaxEntIRL(mdp, features, model, expert, config=cfg)
+    if optimizer is not None:
+        t.optimizer = optimizer(model.parameters())
+    return t
+
+
+def reference_only(monkeypatch):
+    monkeypatch.setattr(maxent, "linear_step", lambda *args: None)
+
+
+def assert_same_runs(a: MaxEntIRL, b: MaxEntIRL, rtol: float = 1e-10) -> None:
+    """Two trainers that ran the same steps: the same parameters, metrics, optimiser state
+    and warm starts, to rounding."""
+    for p, q in zip(a.model.parameters(), b.model.parameters(), strict=True):
+        assert torch.allclose(p, q, rtol=rtol, atol=1e-12)
+        assert torch.allclose(p.grad, q.grad, rtol=1e-8, atol=1e-12)
+    assert len(a.history) == len(b.history)
+    for x, y in zip(a.history, b.history, strict=True):
+        assert list(x) == list(y)  # the same metrics, in the same order
+        for key in x:
+            if key != "time/step_seconds":
+                assert x[key] == pytest.approx(y[key], rel=1e-8, abs=1e-12), key
+    sa, sb = a.optimizer.state_dict(), b.optimizer.state_dict()
+    assert sa["param_groups"] == sb["param_groups"]
+    for i, state in sa["state"].items():
+        assert float(state["step"]) == float(sb["state"][i]["step"])
+        assert state["step"].dtype == sb["state"][i]["step"].dtype
+        for key in ("exp_avg", "exp_avg_sq"):
+            assert torch.allclose(state[key], sb["state"][i][key], rtol=1e-8, atol=1e-14)
+    wa, wb = a.planner.get_extra_state(), b.planner.get_extra_state()
+    for key in ("values", "adjoint"):
+        assert len(wa[key]) == len(wb[key])
+        for x, y in zip(wa[key], wb[key], strict=True):
+            assert torch.allclose(x, y, rtol=1e-10, atol=1e-12)
+    assert wa["orders"] == wb["orders"]
+
+
+CASES = [
+    pytest.param({}, id="gridworld"),
+    pytest.param({"bias": True}, id="bias"),
+    pytest.param({"bias": True, "l1": 0.01, "l2": 0.02, "grad_clip": 0.05}, id="penalties"),
+]
+
+
+@pytest.mark.parametrize("options", CASES)
+@pytest.mark.parametrize("world", ["gridworld", "random"])
+def test_the_compiled_step_is_the_reference_step(world, options, monkeypatch):
+    problem = gridworld_problem() if world == "gridworld" else random_problem(1)
+    options = dict(options)
+    bias = options.pop("bias", False)
+    counter = Counter(monkeypatch)
+    fast = trainer(problem, bias=bias, **options)
+    fast.fit()
+    assert counter.taken == 299  # every step but the first (which creates Adam's state)
+    with monkeypatch.context() as m:
+        reference_only(m)
+        slow = trainer(problem, bias=bias, **options)
+        slow.fit()
+    assert counter.taken == 299
+    assert_same_runs(fast, slow)
+    first, last = (fast.history[k]["train/loss"] for k in (0, -1))
+    assert last < first - 0.01  # (it learns: the dual's loss falls)
+
+
+def numpy_soft_values(m, r: np.ndarray, sweeps: int = 3000) -> tuple[np.ndarray, np.ndarray]:
+    """(V, π) of soft value iteration for the (S,) state reward r, vectorised NumPy sweeps."""
+    live = ~m.terminal
+    P = np.where(live[None, None, :], m.P, 0.0)
+    v = np.zeros(m.S)
+    for _ in range(sweeps):
+        q = np.where(m.allowed, r[:, None] + m.gamma * P @ v, -np.inf)
+        top = q.max(1)
+        v = np.where(live, top + np.log(np.exp(q - top[:, None]).sum(1)), 0.0)
+    q = np.where(m.allowed, r[:, None] + m.gamma * P @ v, -np.inf)
+    return v, np.exp(q - v[:, None])
+
+
+def test_adams_options_and_the_step_against_numpy(monkeypatch):
+    rng = np.random.default_rng(2)
+    m = random_dense_mdp(rng, 30, 3, gamma=0.95, branching=4, n_terminal=3, disallow=0.2)
+    mdp = to_tabular(m)
+    features = torch.tensor(rng.normal(size=(30, 6)))
+    expert = ExpertVisitation(
+        state_visitation(mdp, soft_value_iteration(mdp, torch.tensor(rng.normal(size=30))).policy),
+        mdp.initial,
+    )
+    problem = mdp, features, expert
+
+    def adam(params):
+        return torch.optim.Adam(params, lr=0.03, betas=(0.8, 0.99), eps=1e-6, weight_decay=0.01)
+
+    counter = Counter(monkeypatch)
+    fast = trainer(problem, bias=True, optimizer=adam, max_steps=150, l2=0.01)
+    fast.fit(steps=149)
+    w, b = fast.model.weight.detach().clone(), fast.model.bias.detach().clone()
+    fast.fit()
+    assert counter.taken == 149
+    with monkeypatch.context() as patched:
+        reference_only(patched)
+        slow = trainer(problem, bias=True, optimizer=adam, max_steps=150, l2=0.01)
+        slow.fit()
+    assert_same_runs(fast, slow)
+    # The last step against NumPy: the soft values of the reward before it, the
+    # visitation D = (I − γP_πᵀ)⁻¹p₀ (a dense solve), and the gradient Φᵀ(D − μ̃)/scale
+    # + 2λ₂θ (Adam's weight decay is not part of the gradient).
+    reward = (features @ w + b).numpy()
+    v, pi = numpy_soft_values(m, reward)
+    d = discounted_occupancy(m, pi, mdp.initial.numpy())
+    assert np.allclose(fast.planner.warm_values.numpy(), v, rtol=0, atol=1e-9)
+    assert np.allclose(fast.planner.warm_adjoint.numpy(), d, rtol=0, atol=1e-9)
+    mu = expert.visitation.numpy()
+    last = fast.history[-1]
+    assert last["irl/visitation_gap_l1"] == pytest.approx(np.abs(mu - d).sum(), abs=1e-9)
+    assert last["irl/visitation_gap_linf"] == pytest.approx(np.abs(mu - d).max(), abs=1e-9)
+    scale = mu.sum()
+    grad_w = features.numpy().T @ (d - mu) / scale + 0.02 * w.numpy()
+    grad_b = (d - mu).sum() / scale + 0.02 * float(b)
+    assert np.allclose(fast.model.weight.grad.numpy(), grad_w, rtol=0, atol=1e-9)
+    assert float(fast.model.bias.grad) == pytest.approx(grad_b, abs=1e-9)
+    objective = reward @ mu - mdp.initial.numpy() @ v
+    assert last["irl/objective"] == pytest.approx(objective, abs=1e-8)
+    loss = -objective / scale + 0.01 * (float((w**2).sum()) + float(b) ** 2)
+    assert last["train/loss"] == pytest.approx(loss, abs=1e-9)
+
+
+def test_a_resumed_run_continues_bit_for_bit(monkeypatch):
+    problem = random_problem(3)
+    whole = trainer(problem, max_steps=120)
+    whole.fit()
+    first = trainer(problem, max_steps=120)
+    first.fit(steps=50)
+    state = first.state_dict()
+    counter = Counter(monkeypatch)
+    resumed = trainer(problem, max_steps=120)
+    resumed.load_state_dict(state)
+    resumed.fit()
+    assert counter.taken == 70  # the resumed run's steps are compiled from the first on
+    assert torch.equal(resumed.model.weight, whole.model.weight)
+    for x, y in zip(resumed.history, whole.history, strict=True):
+        assert {k: v for k, v in x.items() if k != "time/step_seconds"} == {
+            k: v for k, v in y.items() if k != "time/step_seconds"
+        }
+
+
+def test_a_switch_between_the_steps_is_seamless(monkeypatch):
+    """Reference steps after compiled ones (and back) continue the same run."""
+    problem = random_problem(4)
+    mixed = trainer(problem, max_steps=90)
+    mixed.fit(steps=30)
+    with monkeypatch.context() as m:
+        reference_only(m)
+        mixed.fit(steps=30)
+    mixed.fit()
+    with monkeypatch.context() as m:
+        reference_only(m)
+        slow = trainer(problem, max_steps=90)
+        slow.fit()
+    assert_same_runs(mixed, slow)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        pytest.param({"optimizer": "sgd"}, id="sgd"),
+        pytest.param({"optimizer": "lbfgs", "max_steps": 3}, id="lbfgs"),
+        pytest.param({"warm_start": False}, id="no warm start"),
+        pytest.param({"solver": "sweeps"}, id="sweeps"),
+        pytest.param({"planner": "value_iteration"}, id="classic"),
+        pytest.param({"model": "mlp"}, id="mlp"),
+        pytest.param({"features": "state-action"}, id="state-action features"),
+        pytest.param({"backend": "reference"}, id="reference backend"),
+        pytest.param({"dtype": torch.float32}, id="float32"),
+        pytest.param({"states": 97}, id="97 states"),
+        pytest.param({"amsgrad": True}, id="amsgrad"),
+    ],
+)
+def test_the_reference_runs_outside_the_compiled_steps_setting(change, monkeypatch):
+    change = dict(change)
+    S = change.pop("states", 30)
+    mdp, features, expert = random_problem(5, S=S)
+    dtype = change.pop("dtype", torch.float64)
+    model = LinearReward(features.shape[-1], dtype=dtype)
+    if change.pop("model", None) == "mlp":
+        model = MLPReward(features.shape[-1], (8,), generator=torch.Generator().manual_seed(0))
+    if change.pop("features", None) == "state-action":
+        features = features[:, None, :].expand(S, mdp.n_actions, -1).contiguous()
+        policy = torch.full((S, mdp.n_actions), 1.0 / mdp.n_actions, dtype=torch.float64)
+        policy = torch.where(mdp.allowed, policy, torch.zeros_like(policy))
+        policy = policy / policy.sum(-1, keepdim=True)
+        expert = ExpertVisitation(state_visitation(mdp, policy, state_action=True), mdp.initial)
+    if dtype != torch.float64:
+        mdp = mdp.to(dtype=dtype)
+        features = features.to(dtype)
+        expert = ExpertVisitation(expert.visitation.to(dtype), expert.start.to(dtype))
+    backend = change.pop("backend", "compiled")
+    amsgrad = change.pop("amsgrad", False)
+    cfg = MaxEntConfig(**{"max_steps": 20, "tol": 0.0, **change})
+    t = MaxEntIRL(mdp, features, model, expert, config=cfg)
+    if amsgrad:
+        t.optimizer = torch.optim.Adam(model.parameters(), lr=0.05, amsgrad=True)
+    counter = Counter(monkeypatch)
+    with ops.backend(backend):
+        t.fit()
+    assert counter.taken == 0
+    assert t.step == cfg.max_steps
+
+
+def test_a_non_finite_reward_raises_as_the_reference_does(monkeypatch):
+    problem = random_problem(6)
+    counter = Counter(monkeypatch)
+    t = trainer(problem, max_steps=10)
+    t.fit(steps=5)
+    assert counter.taken == 4
+    with torch.no_grad():
+        t.model.weight[0] = float("nan")
+    before = t.optimizer.state_dict()["state"][0]["exp_avg"].clone()
+    with pytest.raises(TrainingDiverged, match="the reward is not finite"):
+        t.fit()
+    assert counter.taken == 4
+    assert torch.equal(t.optimizer.state_dict()["state"][0]["exp_avg"], before)
+
+
+def test_the_converged_step_is_undone_as_the_reference_undoes_it(monkeypatch):
+    problem = gridworld_problem()
+    counter = Counter(monkeypatch)
+    fast = trainer(problem, max_steps=2000, tol=1e-3, lr=0.1)
+    result = fast.fit()
+    assert result.converged and counter.taken > 0
+    with monkeypatch.context() as m:
+        reference_only(m)
+        slow = trainer(problem, max_steps=2000, tol=1e-3, lr=0.1)
+        slow.fit()
+    assert fast.step == slow.step and slow.converged
+    assert_same_runs(fast, slow, rtol=1e-9)
