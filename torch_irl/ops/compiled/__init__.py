@@ -423,7 +423,9 @@ def linear_maxent_step(
     m_w, v_w, m_b, v_b = moments
 
     def view(t: torch.Tensor | None) -> np.ndarray:  # (a 0-d bias as a 1-vector)
-        return _NO_BIAS if t is None else t.detach().view(-1).numpy()
+        if t is None:
+            return _NO_BIAS
+        return (t.view(1) if t.ndim == 0 else t).numpy()
 
     dense._linear_maxent_step(
         mdp.next_state.numpy(),
@@ -435,8 +437,8 @@ def linear_maxent_step(
         solution[0].numpy(),
         solution[1].numpy(),
         as_numpy(features),
-        view(weight),
-        view(bias),
+        view(weight.detach()),
+        view(None if bias is None else bias.detach()),
         as_numpy(expert),
         as_numpy(mdp.initial),
         np.array(objective, dtype=np.float64),
