@@ -288,6 +288,27 @@ def test_the_divergence_rules_leave_the_shipped_configs_alone():
     assert result.n_steps == 120
 
 
+@pytest.mark.parametrize("floor", [0.01, 0.0])
+def test_a_converged_run_wandering_about_its_optimum_has_not_diverged(floor):
+    # Adam's constant step: with an exact expert and tol 0 the gap falls from 7.7 to about
+    # 1.6e-6 near step 4,500, then wanders between 1e-4 and 0.03, thousands of times its best
+    # but a fraction of a percent of its first. Without the floor (0) the gap rule stops it.
+    cells = torch.randn(5, 5, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    world = gridworld(5, slip=0.1, cell_rewards=cells, discount=0.9)
+    expert = soft_value_iteration(world.mdp, world.true_reward).policy
+    demos = ExpertVisitation(state_visitation(world.mdp, expert), world.mdp.initial)
+    cfg = MaxEntConfig(lr=0.05, max_steps=6000, tol=0.0, divergence_floor=floor)
+    trainer = MaxEntIRL(world.mdp, world.features, LinearReward(25), demos, config=cfg)
+    if floor:
+        trainer.fit()
+        gaps = [h["irl/visitation_gap_l1"] for h in trainer.history]
+        assert trainer.step == 6000 and min(gaps) < 1e-4 < max(gaps[-500:]) < 0.02 * gaps[0]
+    else:
+        with pytest.raises(TrainingDiverged, match="has stayed above 2× its best"):
+            trainer.fit()
+        assert trainer.step < 6000
+
+
 def test_max_steps_is_not_truncated():
     with pytest.raises(TypeError, match=r"max_steps must be int, got 2\.5"):
         MaxEntConfig(max_steps=2.5)

@@ -135,6 +135,9 @@ class MaxEntConfig:
             above this multiple of its best value ...
         divergence_patience: ... for this many consecutive steps (0: never stop for it);
             the parameters are then put back to the best step's.
+        divergence_floor: gaps up to ``divergence_factor`` × this fraction of the first
+            step's gap never count as diverging: a run that has converged to there
+            wanders about its optimum (Adam's constant step) without diverging.
         reward_limit: the run has also diverged when the learned reward's range
             max r − min r exceeds this multiple of ``temperature`` (None: no limit): beyond
             ~40τ the soft policy is deterministic to below float resolution, and no
@@ -157,6 +160,7 @@ class MaxEntConfig:
     solver: Literal["auto", "sweeps", "newton"] = "auto"
     divergence_factor: float = 2.0
     divergence_patience: int = 20
+    divergence_floor: float = 0.01
     reward_limit: float | None = 1e6
 
     def __post_init__(self) -> None:
@@ -216,6 +220,11 @@ class MaxEntConfig:
             math.isfinite(self.divergence_factor) and self.divergence_factor > 1,
             "divergence_factor",
             f"must be > 1, got {self.divergence_factor!r}",
+        )
+        require(
+            math.isfinite(self.divergence_floor) and 0 <= self.divergence_floor < 1,
+            "divergence_floor",
+            f"must be >= 0 and < 1, got {self.divergence_floor!r}",
         )
         require(
             self.divergence_patience >= 0,
@@ -618,8 +627,9 @@ class MaxEntIRL(TrainingLoop[MaxEntResult]):
         self, metrics: dict[str, float], snapshot: dict[str, torch.Tensor]
     ) -> None:
         """The divergence rules (docs/algorithms/maxent.md#divergence): a gap above
-        ``divergence_factor`` × its best for ``divergence_patience`` steps in a row, or a
-        reward range beyond ``reward_limit`` × τ, ends the run at the best parameters."""
+        ``divergence_factor`` × its best (or × ``divergence_floor`` × the first step's gap,
+        if that is larger) for ``divergence_patience`` steps in a row, or a reward range
+        beyond ``reward_limit`` × τ, ends the run at the best parameters."""
         cfg, best = self.config, self._best
         gap, spread = metrics["irl/visitation_gap_l1"], metrics["irl/reward_range"]
         if cfg.reward_limit is not None and spread > cfg.reward_limit * cfg.temperature:
@@ -631,15 +641,21 @@ class MaxEntIRL(TrainingLoop[MaxEntResult]):
             self._best = {"gap": gap, "step": self.step, "model": snapshot}
             self._above = 0
             return
-        if not cfg.divergence_patience or gap <= cfg.divergence_factor * best["gap"]:
+        first = self.history[0]["irl/visitation_gap_l1"] if self.history else gap
+        level = max(best["gap"], cfg.divergence_floor * first)
+        if not cfg.divergence_patience or gap <= cfg.divergence_factor * level:
             self._above = 0
             return
         self._above += 1
         if self._above >= cfg.divergence_patience:
+            what = (
+                f"its best ({best['gap']:.3g})"
+                if level == best["gap"]
+                else f"divergence_floor × the first step's gap ({level:.3g})"
+            )
             self._fall_back(
                 f"the visitation gap ‖μ̃ − D‖₁ = {gap:.3g} has stayed above "
-                f"{cfg.divergence_factor:g}× its best ({best['gap']:.3g}) for "
-                f"{cfg.divergence_patience} steps"
+                f"{cfg.divergence_factor:g}× {what} for {cfg.divergence_patience} steps"
             )
 
     def _fall_back(self, what: str) -> None:
