@@ -38,15 +38,17 @@ def arguments(seed: int = 0) -> dict:
 
 
 def written(args: dict) -> list[torch.Tensor]:
-    return [args["params"][0], *args["moments"][:2], *args["solution"]]
+    return [args["params"][0], args["grads"][0], *args["moments"][:2], *args["solution"]]
 
 
 def test_a_step_writes_the_parameters_moments_and_solution():
     args = arguments()
+    args["grads"][0].fill_(float("nan"))
     before = [t.clone() for t in written(args)]
     taken = ops.linear_maxent_step(**args)
     assert taken is not None and taken.n_iters >= 1
     assert all(not torch.equal(a, b) for a, b in zip(before, written(args), strict=True))
+    assert bool(torch.isfinite(args["grads"][0]).all())
 
 
 @pytest.mark.parametrize(
@@ -83,6 +85,10 @@ def declined(kind: str) -> dict:
     elif kind == "non-contiguous moment":
         m = torch.zeros(F, 2, dtype=torch.float64)[:, 0]
         args["moments"] = (m, *args["moments"][1:])
+    elif kind == "non-finite gradient":
+        args["objective"] = (1e-310, 0.0, 0.0, 0.0)  # (the gradient divided by the scale)
+    elif kind == "non-finite parameter":
+        args["adam"] = (0.1, 0.999, 0.001, 1e308, 1e3, 1e-8, 0.0)  # (a step of 1e308)
     elif kind == "reference backend":
         pass
     elif kind == "finite horizon":
@@ -107,6 +113,8 @@ def declined(kind: str) -> dict:
     "kind",
     [
         "non-finite reward",
+        "non-finite gradient",
+        "non-finite parameter",
         "unconverged solve",
         "non-contiguous moment",
         "reference backend",

@@ -82,7 +82,9 @@ def assert_same_runs(a: MaxEntIRL, b: MaxEntIRL, rtol: float = 1e-10) -> None:
     and warm starts, to rounding."""
     for p, q in zip(a.model.parameters(), b.model.parameters(), strict=True):
         assert torch.allclose(p, q, rtol=rtol, atol=1e-12)
-        assert torch.allclose(p.grad, q.grad, rtol=1e-8, atol=1e-12)
+        assert (p.grad is None) == (q.grad is None)
+        if p.grad is not None:
+            assert torch.allclose(p.grad, q.grad, rtol=1e-8, atol=1e-12)
     assert len(a.history) == len(b.history)
     for x, y in zip(a.history, b.history, strict=True):
         assert list(x) == list(y)  # the same metrics, in the same order
@@ -272,6 +274,77 @@ def test_the_reference_runs_outside_the_compiled_steps_setting(change, monkeypat
         t.fit()
     assert counter.taken == 0
     assert t.step == cfg.max_steps
+
+
+def freeze_bias(t):
+    t.model.bias.requires_grad_(False)
+
+
+def hook_gradient(t):
+    t.model.weight.register_hook(lambda g: 0.5 * g)
+
+
+def hook_accumulation(t):
+    def halve(p):
+        p.grad.mul_(0.5)
+
+    t.model.weight.register_post_accumulate_grad_hook(halve)
+
+
+def hook_forward(t):
+    t.model.register_forward_hook(lambda module, args, out: 2 * out)
+
+
+def hook_optimizer(t):
+    t.optimizer.register_step_post_hook(lambda opt, args, kwargs: None)
+
+
+def schedule(t):
+    torch.optim.lr_scheduler.StepLR(t.optimizer, step_size=2, gamma=0.5)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [freeze_bias, hook_gradient, hook_accumulation, hook_forward, hook_optimizer, schedule],
+)
+def test_what_the_compiled_step_would_leave_out_runs_the_reference(change, monkeypatch):
+    """A frozen parameter, a hook, an LR scheduler: the reference step runs, as if the
+    compiled one did not exist."""
+    problem = random_problem(7)
+    runs = []
+    for compiled in (True, False):
+        with monkeypatch.context() as m:
+            if not compiled:
+                reference_only(m)
+            counter = Counter(m)
+            t = trainer(problem, bias=True, max_steps=12)
+            t.fit(steps=3)
+            change(t)
+            taken = counter.taken
+            t.fit()
+            assert counter.taken == taken  # none compiled after the change
+            runs.append(t)
+    assert_same_runs(*runs)
+
+
+def test_a_warm_start_set_by_hand_is_read_as_the_reference_reads_it(monkeypatch):
+    """Values set on terminal states are read as 0, as ``initial_values`` makes them."""
+    problem = random_problem(8, n_terminal=3)
+    mdp = problem[0]
+    runs = []
+    for compiled in (True, False):
+        with monkeypatch.context() as m:
+            if not compiled:
+                reference_only(m)
+            counter = Counter(m)
+            t = trainer(problem, max_steps=8)
+            t.fit(steps=3)
+            warm = t.planner.warm_values
+            t.planner.warm_values = torch.where(mdp.terminal, torch.full_like(warm, 5.0), warm)
+            t.fit()
+            assert counter.taken == (7 if compiled else 0)  # (steps 2-8)
+            runs.append(t)
+    assert_same_runs(*runs)
 
 
 def test_a_non_finite_reward_raises_as_the_reference_does(monkeypatch):

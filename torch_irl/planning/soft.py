@@ -631,17 +631,23 @@ class SoftValueIteration(nn.Module):
     def solution_in_place(self) -> tuple[torch.Tensor, torch.Tensor] | None:
         """The (S,) tensors that hold the last solution and the last adjoint, for a solve
         that reads its warm start there and writes its own solution and adjoint over them
-        (the compiled MaxEnt step, ``torch_irl.trainers.fused``), which is then what
-        :meth:`next_start`, a solve and :meth:`record` would have left; None where that is
-        not so (no warm starts, or none yet, or an extrapolated record): then those."""
+        (the compiled MaxEnt step, ``torch_irl.trainers.fused``) and then calls
+        :meth:`recorded_in_place`: what :meth:`next_start`, a solve and :meth:`record` would
+        have left. None where that is not so (no warm starts, or none yet, or an
+        extrapolated record): then those. Either way the last call's adjoint is moved
+        into the record first, as :meth:`next_start` does."""
         if not (self.warm_start and self.mdp.horizon is None):
             return None
         self._settle()
         values, adjoint = self._values.newest(), self._adjoints.newest()
         if values is None or adjoint is None:
             return None
-        self._backward = {"adjoint_iters": 1}
         return values, adjoint
+
+    def recorded_in_place(self, adjoint_iters: int) -> None:
+        """Make the solve written into :meth:`solution_in_place`'s tensors the last call,
+        whose adjoint solve took ``adjoint_iters`` (``last_adjoint_iters``)."""
+        self._backward = {"adjoint_iters": adjoint_iters}
 
     def record(self, values: torch.Tensor, info: dict[str, Any]) -> None:
         """Keep a solve begun by :meth:`next_start`: its (S,) ``values`` (with warm starts)

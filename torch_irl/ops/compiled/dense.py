@@ -282,7 +282,7 @@ if numba is not None:
         finite = True
         for i in range(len(p)):
             x = g[i] + decay * p[i] if decay != 0.0 else g[i]
-            mi = m[i] + lerp * (x - m[i])  # (torch's lerp for a weight below 1/2)
+            mi = m[i] + lerp * (x - m[i])  # (torch's lerp, to rounding)
             vi = v[i] * beta2 + rest2 * x * x
             pi = p[i] + -step_size * (mi / (math.sqrt(vi) / root2 + eps))
             out[0, i], out[1, i], out[2, i] = pi, mi, vi
@@ -340,11 +340,11 @@ if numba is not None:
         # D = π·u with (I − γP_π)ᵀ u = p₀, the gradient Φᵀ(D − μ̃)/scale (+ the
         # penalty's), clipping, and Adam. planner: τ, tol, eps, max_iters, max_steps,
         # patience; objective: scale, λ₁, λ₂, the clipping norm (≤ 0: none); m_*, v_*:
-        # Adam's moments. Where the step completes (stats[0] = 1) the parameters and
-        # moments take their new values and ``values`` and ``adjoint`` the solution V and
-        # u; anything the reference would warn or raise about (a non-finite reward, loss,
-        # gradient or parameter, a solve that did not converge) leaves all of them as they
-        # were, stats[0] = 0.
+        # Adam's moments. Where the step completes (stats[0] = 1) the parameters, moments
+        # and gradients take their new values and ``values`` and ``adjoint`` the solution V
+        # and u; anything the reference would warn or raise about (a non-finite reward,
+        # loss, gradient or parameter, a solve that did not converge) leaves all of them as
+        # they were, stats[0] = 0. The warm start is read as 0 on terminal states.
         # stats: done, Newton's status, backups, Newton steps, objective, loss, gradient
         # norm, ‖μ̃ − D‖₁, ‖μ̃ − D‖∞, max r − min r.
         n_states, n_actions, _ = next_state.shape
@@ -370,7 +370,9 @@ if numba is not None:
         lu = np.empty((n_states, n_states))
         piv = np.empty(n_states, dtype=np.int32)
         newton = np.empty(6)
-        v = values.copy()  # (the iterates)
+        v = np.empty(n_states)  # (the iterates, from the warm start: 0 on terminal states)
+        for s in range(n_states):
+            v[s] = 0.0 if terminal[s] else values[s]
         image = np.empty(n_states)
         _soft_newton(
             next_state,
@@ -418,23 +420,25 @@ if numba is not None:
             gap_linf = max(gap_linf, abs(gap))
         dual = matched - start_value
         loss = -dual / scale
+        gw = np.empty(len(weight))  # (the gradients are written with the parameters)
+        gb = np.empty(len(bias))
         for f in range(len(weight)):
             acc = 0.0
             for s in range(n_states):
                 acc += features[s, f] * g[s]
-            grad_w[f] = acc
+            gw[f] = acc
         if len(bias):
             acc = 0.0
             for s in range(n_states):
                 acc += g[s]
-            grad_b[0] = acc
-        loss += _penalised(weight, grad_w, objective[1], objective[2])
-        loss += _penalised(bias, grad_b, objective[1], objective[2])
+            gb[0] = acc
+        loss += _penalised(weight, gw, objective[1], objective[2])
+        loss += _penalised(bias, gb, objective[1], objective[2])
         norm = 0.0
         for f in range(len(weight)):
-            norm += grad_w[f] * grad_w[f]
+            norm += gw[f] * gw[f]
         for i in range(len(bias)):
-            norm += grad_b[i] * grad_b[i]
+            norm += gb[i] * gb[i]
         norm = math.sqrt(norm)
         if not (math.isfinite(loss) and math.isfinite(norm)):
             return
@@ -442,15 +446,17 @@ if numba is not None:
         if clip > 0.0:
             coef = min(clip / (norm + 1e-6), 1.0)  # (torch.nn.utils.clip_grad_norm_)
             for f in range(len(weight)):
-                grad_w[f] *= coef
+                gw[f] *= coef
             for i in range(len(bias)):
-                grad_b[i] *= coef
+                gb[i] *= coef
         new_w = np.empty((3, len(weight)))
         new_b = np.empty((3, len(bias)))
-        if not _adam(weight, grad_w, m_w, v_w, new_w, adam):
+        if not _adam(weight, gw, m_w, v_w, new_w, adam):
             return
-        if not _adam(bias, grad_b, m_b, v_b, new_b, adam):
+        if not _adam(bias, gb, m_b, v_b, new_b, adam):
             return
+        grad_w[:] = gw
+        grad_b[:] = gb
         weight[:] = new_w[0]
         m_w[:] = new_w[1]
         v_w[:] = new_w[2]
