@@ -303,6 +303,25 @@ def schedule(t):
     torch.optim.lr_scheduler.StepLR(t.optimizer, step_size=2, gamma=0.5)
 
 
+def both_ways(monkeypatch, problem, change, **options) -> tuple[list[MaxEntIRL], list[int]]:
+    """The same run with the compiled step and with the reference only: 3 steps,
+    ``change(trainer)``, the rest; the trainers and the compiled steps after the change."""
+    runs, compiled_after = [], []
+    for compiled in (True, False):
+        with monkeypatch.context() as m:
+            if not compiled:
+                reference_only(m)
+            counter = Counter(m)
+            t = trainer(problem, **options)
+            t.fit(steps=3)
+            change(t)
+            taken = counter.taken
+            t.fit()
+            runs.append(t)
+            compiled_after.append(counter.taken - taken)
+    return runs, compiled_after
+
+
 @pytest.mark.parametrize(
     "change",
     [freeze_bias, hook_gradient, hook_accumulation, hook_forward, hook_optimizer, schedule],
@@ -310,20 +329,10 @@ def schedule(t):
 def test_what_the_compiled_step_would_leave_out_runs_the_reference(change, monkeypatch):
     """A frozen parameter, a hook, an LR scheduler: the reference step runs, as if the
     compiled one did not exist."""
-    problem = random_problem(7)
-    runs = []
-    for compiled in (True, False):
-        with monkeypatch.context() as m:
-            if not compiled:
-                reference_only(m)
-            counter = Counter(m)
-            t = trainer(problem, bias=True, max_steps=12)
-            t.fit(steps=3)
-            change(t)
-            taken = counter.taken
-            t.fit()
-            assert counter.taken == taken  # none compiled after the change
-            runs.append(t)
+    runs, compiled_after = both_ways(
+        monkeypatch, random_problem(7), change, bias=True, max_steps=12
+    )
+    assert compiled_after == [0, 0]
     assert_same_runs(*runs)
 
 
@@ -331,19 +340,13 @@ def test_a_warm_start_set_by_hand_is_read_as_the_reference_reads_it(monkeypatch)
     """Values set on terminal states are read as 0, as ``initial_values`` makes them."""
     problem = random_problem(8, n_terminal=3)
     mdp = problem[0]
-    runs = []
-    for compiled in (True, False):
-        with monkeypatch.context() as m:
-            if not compiled:
-                reference_only(m)
-            counter = Counter(m)
-            t = trainer(problem, max_steps=8)
-            t.fit(steps=3)
-            warm = t.planner.warm_values
-            t.planner.warm_values = torch.where(mdp.terminal, torch.full_like(warm, 5.0), warm)
-            t.fit()
-            assert counter.taken == (7 if compiled else 0)  # (steps 2-8)
-            runs.append(t)
+
+    def set_warm_start(t):
+        warm = t.planner.warm_values
+        t.planner.warm_values = torch.where(mdp.terminal, torch.full_like(warm, 5.0), warm)
+
+    runs, compiled_after = both_ways(monkeypatch, problem, set_warm_start, max_steps=8)
+    assert compiled_after == [5, 0]
     assert_same_runs(*runs)
 
 
