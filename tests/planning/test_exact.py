@@ -237,9 +237,11 @@ def test_float32_planning_matches_float64():
 
 
 def _exact_values(mdp, reward):
-    from torch_irl import policy_evaluation, value_iteration
+    """V* as the exact value (a linear solve) of policy iteration's optimal policy: a
+    finite algorithm, independent of value iteration's sweeps and stopping rule."""
+    from torch_irl import policy_evaluation, policy_iteration
 
-    policy = value_iteration(mdp, reward, max_iters=200_000).policy
+    policy = policy_iteration(mdp, reward, evaluation="exact").policy
     return policy_evaluation(mdp, reward, policy, method="exact").values
 
 

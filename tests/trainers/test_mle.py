@@ -31,7 +31,11 @@ def _lse(z):
 
 def _oracle_log_policy(P, phi, theta, gamma, horizon=None):
     """log π of r = φθ by dense soft value iteration in complex arithmetic (so that the
-    complex step gives exact derivatives): to 1e-15 for γ < 1, exactly for a horizon."""
+    complex step gives exact derivatives): to 1e-15 for γ < 1, exactly for a horizon.
+
+    log π = Q − lse(Q) does not change when V shifts by a constant (Q shifts by γ times it,
+    lse(Q) too), so the sweeps stop when V's changes are a constant to 1e-15: V − V̄
+    converges at the chain's mixing rate, V itself only at γ (350,000 sweeps at 0.9999)."""
     r = phi @ theta  # (S, A)
     n = P.shape[0]
     if horizon is not None:
@@ -45,7 +49,8 @@ def _oracle_log_policy(P, phi, theta, gamma, horizon=None):
     v = np.zeros(n, dtype=complex)
     for _ in range(20_000):
         new = _lse(r + gamma * P @ v)
-        if np.abs(new - v).max() < 1e-15:
+        change = new - v
+        if np.abs(change - change.mean()).max() < 1e-15:
             v = new
             break
         v = new
