@@ -11,9 +11,10 @@ planner's warm start), has the compiled op take the step, and leaves what the re
 leaves: the parameters and moments (in place), their gradients, Adam's step count and the
 planner's record of solutions, so that a checkpoint, a resume, or a switch from one to the
 other, is the same to rounding. Where the trainer differs from that setting (another model,
-optimiser, option or planner), on Adam's first step (which creates its state), or where the
-step meets what the reference warns or raises about, it returns None and the reference
-step runs.
+optimiser, option or planner, a frozen parameter, a hook or an LR scheduler that would see
+the reference step), on Adam's first step (which creates its state), or where the step
+meets what the reference warns or raises about, it returns None and the reference step
+runs (docs/algorithms/maxent.md#the-compiled-step lists the conditions).
 """
 
 from __future__ import annotations
@@ -156,10 +157,9 @@ def linear_step(trainer: Trainer, scale: float) -> LinearMaxEntStep | None:
     if adam is None:
         return None
     states = [trainer.optimizer.state[p] for p in params]
-    grads = [
-        p.grad if p.grad is not None and p.grad.shape == p.shape else torch.empty_like(p)
-        for p in params
-    ]
+    # New gradient tensors, as autograd makes after zero_grad(): one held from an earlier
+    # step keeps its values.
+    grads = [torch.empty_like(p) for p in params]
     solution = planner.solution_in_place()
     if solution is None:
         return None
