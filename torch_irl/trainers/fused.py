@@ -25,6 +25,8 @@ from typing import Any, Protocol
 
 import torch
 from torch import nn
+from torch.nn.modules import module as modules
+from torch.optim import optimizer as optimizers
 
 from torch_irl import ops
 from torch_irl.mdp import TabularMDP
@@ -57,39 +59,26 @@ def _real(x: Any) -> bool:
     return isinstance(x, numbers.Real) and not isinstance(x, bool)
 
 
-#: Where torch keeps the hooks a compiled step would leave out (module and tensor
-#: attributes, and module-level registries of torch.nn.modules.module / torch.optim.optimizer).
-_MODEL_HOOKS = ("_forward_hooks", "_forward_pre_hooks", "_backward_hooks", "_backward_pre_hooks")
-_PARAM_HOOKS = ("_backward_hooks", "_post_accumulate_grad_hooks")
-_OPTIMIZER_HOOKS = ("_optimizer_step_pre_hooks", "_optimizer_step_post_hooks")
-_GLOBAL_MODULE_HOOKS = (
-    "_global_forward_hooks",
-    "_global_forward_pre_hooks",
-    "_global_backward_hooks",
-    "_global_backward_pre_hooks",
-)
-_GLOBAL_OPTIMIZER_HOOKS = ("_global_optimizer_pre_hooks", "_global_optimizer_post_hooks")
-
-
-def _any_hook(owner: Any, names: tuple[str, ...]) -> bool:
-    return any(getattr(owner, name, None) for name in names)
-
-
 def _hooked(model: nn.Module, optimizer: torch.optim.Optimizer, params: list[Any]) -> bool:
     """Whether a hook would see the reference step that the compiled one leaves out: the
     model's forward or backward hooks (its own or global ones), the parameters' gradient
     hooks, the optimiser's step hooks (its own or global ones), or a ``step`` replaced on
-    the optimiser itself (as an LR scheduler wraps it)."""
-    from torch.nn.modules import module as modules
-    from torch.optim import optimizer as optimizers
-
-    return (
-        _any_hook(model, _MODEL_HOOKS)
-        or _any_hook(modules, _GLOBAL_MODULE_HOOKS)
-        or any(_any_hook(p, _PARAM_HOOKS) for p in params)
-        or _any_hook(optimizer, _OPTIMIZER_HOOKS)
-        or _any_hook(optimizers, _GLOBAL_OPTIMIZER_HOOKS)
+    the optimiser itself (as an LR scheduler wraps it). (Where torch 2.13 keeps them.)"""
+    return bool(
+        model._forward_hooks
+        or model._forward_pre_hooks
+        or model._backward_hooks
+        or model._backward_pre_hooks
+        or modules._global_forward_hooks
+        or modules._global_forward_pre_hooks
+        or modules._global_backward_hooks
+        or modules._global_backward_pre_hooks
+        or optimizer._optimizer_step_pre_hooks
+        or optimizer._optimizer_step_post_hooks
+        or optimizers._global_optimizer_pre_hooks
+        or optimizers._global_optimizer_post_hooks
         or "step" in vars(optimizer)
+        or any(p._backward_hooks or p._post_accumulate_grad_hooks for p in params)
     )
 
 
