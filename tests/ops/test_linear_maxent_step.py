@@ -91,6 +91,8 @@ def declined(kind: str) -> dict:
         args["adam"] = (0.1, 0.999, 0.001, 1e308, 1e3, 1e-8, 0.0)  # (a step of 1e308)
     elif kind == "reference backend":
         pass
+    elif kind == "state-action features":
+        args["features"] = args["features"][:, None, :].expand(S, 3, F).contiguous()
     elif kind == "finite horizon":
         args["mdp"] = args["mdp"].replace(horizon=5)
     elif kind == "float32":
@@ -118,6 +120,7 @@ def declined(kind: str) -> dict:
         "unconverged solve",
         "non-contiguous moment",
         "reference backend",
+        "state-action features",
         "finite horizon",
         "float32",
     ],

@@ -385,6 +385,8 @@ def linear_maxent_step(
         ValueError: tensors of shapes that do not fit together (the kernel reads them
             without bounds checks).
     """
+    if features.ndim != 2:  # ((S, A, F) features: the reference)
+        return None
     n, n_features = mdp.n_states, features.shape[-1]
     weight, bias = params
     written = [weight, moments[0], moments[1], grads[0], *solution]
@@ -406,8 +408,7 @@ def linear_maxent_step(
         if tuple(t.shape) != shape:
             raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
     if (
-        features.ndim != 2
-        or mdp.horizon is not None
+        mdp.horizon is not None
         or mdp.discount >= 1
         or mdp.dtype != torch.float64
         or n > NEWTON_COMPILED_MAX_STATES
