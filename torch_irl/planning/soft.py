@@ -613,13 +613,18 @@ class SoftValueIteration(nn.Module):
         ):
             record.load_state_dict({"history": records[key], "order": order})
 
+    @property
+    def _warm(self) -> bool:
+        """Whether calls start from the record of solutions (warm starts, infinite horizon)."""
+        return self.warm_start and self.mdp.horizon is None
+
     def next_start(self) -> tuple[torch.Tensor | None, dict[str, Any]]:
         """The start of the next solve: its warm-start values (None: from zeros) and a new
         dict for the solve's ``info`` (holding the adjoint's warm start under
         ``"warm_adjoint"``), once the last call's adjoint is in the record. A call begins
         so, and a solve made outside the module (the compiled MaxEnt step,
         ``torch_irl.trainers.fused``) begins so too and ends with :meth:`record`."""
-        if not (self.warm_start and self.mdp.horizon is None):
+        if not self._warm:
             return None, {}
         self._settle()
         info: dict[str, Any] = {}
@@ -636,7 +641,7 @@ class SoftValueIteration(nn.Module):
         have left. None where that is not so (no warm starts, or none yet, or an
         extrapolated record): then those. Either way the last call's adjoint is moved
         into the record first, as :meth:`next_start` does."""
-        if not (self.warm_start and self.mdp.horizon is None):
+        if not self._warm:
             return None
         self._settle()
         values, adjoint = self._values.newest(), self._adjoints.newest()
@@ -655,7 +660,7 @@ class SoftValueIteration(nn.Module):
         pass's (filled in when it runs, or by the caller)."""
         # A new dict per call: a backward pass of an earlier graph cannot overwrite it.
         self._backward = info
-        if self.warm_start and self.mdp.horizon is None:
+        if self._warm:
             self._values.update(values.detach())
 
     def forward(self, reward: torch.Tensor) -> PlanningResult:
