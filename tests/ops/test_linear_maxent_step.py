@@ -131,3 +131,58 @@ def test_a_declined_step_writes_nothing(kind):
     with ops.backend("reference" if kind == "reference backend" else "compiled"):
         assert ops.linear_maxent_step(**args) is None
     assert all(torch.equal(a, b) for a, b in zip(before, written(args), strict=True))
+
+
+def bound(args: dict) -> dict:
+    """The arguments of ``ops.linear_maxent_call``: those of the step without its numbers
+    and gradients."""
+    drop = ("grads", "planner", "objective", "adam")
+    return {k: v for k, v in args.items() if k not in drop}
+
+
+def test_a_bound_call_takes_the_steps_of_the_one_shot_op():
+    one_shot, steps = arguments(), arguments()
+    call = ops.linear_maxent_call(**bound(steps))
+    assert call is not None
+    for _ in range(5):
+        numbers = {k: one_shot[k] for k in ("planner", "objective", "adam")}
+        a = ops.linear_maxent_step(**one_shot)
+        b = call(steps["grads"], **numbers)
+        assert a == b  # (the same reports, to the last bit)
+    assert all(torch.equal(x, y) for x, y in zip(written(one_shot), written(steps), strict=True))
+
+
+def test_a_cached_call_is_kept_while_its_tensors_stay_and_rebuilt_when_one_moves():
+    args = arguments()
+    call = ops.linear_maxent_call(**bound(args))
+    assert ops.linear_maxent_call(**bound(args), cached=call) is call
+    args["params"][0].add_(1.0)  # (new values in place: the same call reads them)
+    assert ops.linear_maxent_call(**bound(args), cached=call) is call
+    moved = dict(args, solution=(args["solution"][0].clone(), args["solution"][1]))
+    other = ops.linear_maxent_call(**bound(moved), cached=call)
+    assert other is not None and other is not call
+    assert not other.serves(**bound(args)) and other.serves(**bound(moved))
+    with ops.backend("reference"):
+        assert ops.linear_maxent_call(**bound(args), cached=call) is None
+    shrunk = dict(args, params=(args["params"][0][:-1], None))
+    with pytest.raises(ValueError, match=r"^weight must have shape"):
+        ops.linear_maxent_call(**bound(shrunk), cached=call)
+
+
+@pytest.mark.parametrize(
+    "grads",
+    [
+        (torch.zeros(F - 1, dtype=torch.float64), None),
+        (torch.zeros(F, dtype=torch.float32), None),
+        (torch.zeros(F, 2, dtype=torch.float64)[:, 0], None),
+        (torch.zeros(F, dtype=torch.float64), torch.zeros((), dtype=torch.float64)),
+    ],
+    ids=["shape", "dtype", "strided", "a bias's gradient without a bias"],
+)
+def test_a_bound_call_refuses_gradients_that_do_not_fit(grads):
+    args = arguments()
+    call = ops.linear_maxent_call(**bound(args))
+    before = [t.clone() for t in written(args)]
+    with pytest.raises(ValueError, match=r"gradient(: the reward has no bias| must be a contig)"):
+        call(grads, args["planner"], args["objective"], args["adam"])
+    assert all(torch.equal(a, b) for a, b in zip(before, written(args), strict=True))

@@ -5,6 +5,8 @@ clipping and Adam's options; exact resumption; and the settings where the refere
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -13,6 +15,7 @@ from oracles import discounted_occupancy, random_dense_mdp
 
 from torch_irl import LinearReward, MaxEntConfig, MaxEntIRL, MLPReward, ops
 from torch_irl.envs import gridworld
+from torch_irl.ops.compiled import LinearMaxEntCall
 from torch_irl.planning import soft_value_iteration, state_visitation
 from torch_irl.trainers import fused, maxent
 from torch_irl.trainers.maxent import ExpertVisitation, TrainingDiverged
@@ -49,18 +52,19 @@ def gridworld_problem():
 
 
 class Counter:
-    """Wraps ``ops.linear_maxent_step`` (as ``fused`` calls it) and counts the steps it took."""
+    """Wraps the compiled call (``ops.linear_maxent_call``'s, as ``fused`` calls it) and
+    counts the steps it took."""
 
     def __init__(self, monkeypatch):
         self.taken = 0
-        real = ops.linear_maxent_step
+        real = LinearMaxEntCall.__call__
 
         def counted(*args, **kwargs):
             out = real(*args, **kwargs)
             self.taken += out is not None
             return out
 
-        monkeypatch.setattr(fused.ops, "linear_maxent_step", counted)
+        monkeypatch.setattr(LinearMaxEntCall, "__call__", counted)
 
 
 def trainer(problem, *, bias=False, optimizer=None, **config):
@@ -227,6 +231,67 @@ def test_a_switch_between_the_steps_is_seamless(monkeypatch):
         slow = trainer(problem, max_steps=90)
         slow.fit()
     assert_same_runs(mixed, slow)
+
+
+def _new_storage(t: MaxEntIRL, what: str) -> None:
+    """Give one of the tensors the compiled call reads a new place, with the same values."""
+    if what == "parameter":
+        t.model.weight.data = t.model.weight.data.clone()
+    elif what == "optimizer state":
+        t.optimizer.load_state_dict(copy.deepcopy(t.optimizer.state_dict()))  # (new moments)
+    elif what == "planner state":
+        t.planner.load_state_dict(t.planner.state_dict())  # (a new record of solutions)
+    elif what == "strided features":
+        wide = torch.zeros(t.features.shape[0], 2 * t.features.shape[1], dtype=torch.float64)
+        wide[:, ::2] = t.features
+        t.features = wide[:, ::2]  # (the same values, every second column of a wider table)
+    elif what == "features in place":
+        t.features[:, 0] += 1.0  # (a new table in the same tensor)
+
+
+@pytest.mark.parametrize(
+    "what",
+    ["parameter", "optimizer state", "planner state", "strided features", "features in place"],
+)
+def test_tensors_moved_or_changed_between_steps_are_read_where_they_now_are(what, monkeypatch):
+    """The compiled call keeps its views of the trainer's tensors from step to step; one
+    given a new place is found there (or its new values read), as the reference finds it."""
+    problem = random_problem(5)
+    counter = Counter(monkeypatch)
+    fast = trainer(problem, bias=True, max_steps=80)
+    fast.features = fast.features.clone()  # (its own, to change in place)
+    fast.fit(steps=40)
+    before = fused._CALLS[fast]
+    _new_storage(fast, what)
+    fast.fit()
+    assert counter.taken == 79  # every step but the first
+    assert (fused._CALLS[fast] is before) == (what == "features in place")
+    with monkeypatch.context() as m:
+        reference_only(m)
+        slow = trainer(problem, bias=True, max_steps=80)
+        slow.features = slow.features.clone()
+        slow.fit(steps=40)
+        _new_storage(slow, what)
+        slow.fit()
+    assert_same_runs(fast, slow)
+
+
+def test_a_backend_switched_between_steps_is_followed(monkeypatch):
+    problem = random_problem(6)
+    counter = Counter(monkeypatch)
+    t = trainer(problem, max_steps=60)
+    t.fit(steps=20)
+    assert counter.taken == 19
+    with ops.backend("reference"):
+        t.fit(steps=20)
+    assert counter.taken == 19  # (the reference took these)
+    t.fit()
+    assert counter.taken == 39
+    with monkeypatch.context() as m:
+        reference_only(m)
+        slow = trainer(problem, max_steps=60)
+        slow.fit()
+    assert_same_runs(t, slow)
 
 
 @pytest.mark.parametrize(

@@ -44,7 +44,7 @@ import torch
 
 from torch_irl.mdp import PROB_ATOL, TabularMDP
 from torch_irl.ops import compiled, reference
-from torch_irl.ops.compiled import DenseNewton, LinearMaxEntStep
+from torch_irl.ops.compiled import DenseNewton, LinearMaxEntCall, LinearMaxEntStep
 from torch_irl.ops.compiled.layout import fits
 from torch_irl.ops.reference import q_values, soft_values
 
@@ -62,6 +62,7 @@ __all__ = [
     "dense_soft_newton",
     "expected_next",
     "finite_occupancy",
+    "linear_maxent_call",
     "linear_maxent_step",
     "log_softmax",
     "log_softmax_backward",
@@ -387,35 +388,75 @@ def linear_maxent_step(
     """
     if features.ndim != 2:  # ((S, A, F) features: the reference)
         return None
+    _check_shapes(
+        [("gradient", grads[0], (features.shape[-1],))]
+        + ([] if params[1] is None else [("bias's gradient", grads[1], ())])
+    )
+    present = [g for g in grads if g is not None]
+    if not all(g.is_contiguous() for g in present) or not use_compiled(
+        features, *present, autograd=False
+    ):
+        return None
+    call = linear_maxent_call(mdp, features, params, moments, expert, solution)
+    return None if call is None else call(grads, planner, objective, adam)
+
+
+def linear_maxent_call(
+    mdp: TabularMDP,
+    features: torch.Tensor,
+    params: tuple[torch.Tensor, torch.Tensor | None],
+    moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
+    expert: torch.Tensor,
+    solution: tuple[torch.Tensor, torch.Tensor],
+    cached: LinearMaxEntCall | None = None,
+) -> LinearMaxEntCall | None:
+    """:func:`linear_maxent_step` bound to its tensors, for a run of steps on them: the
+    checks and the kernel's views are made once. ``call(grads, planner, objective, adam)``
+    takes a step as :func:`linear_maxent_step` does, ``grads`` new contiguous float64 CPU
+    tensors shaped as the parameters. ``cached``, a call this returned before, is returned
+    again where the tensors are still the ones it was built for (``cached.serves``: the
+    same MDP, each tensor's elements where they were) and the compiled backend is still
+    active; otherwise the tensors are checked and a new call is built.
+
+    Returns None where :func:`linear_maxent_step` would, for a reason its tensors give.
+
+    Raises:
+        ValueError: tensors of shapes that do not fit together.
+    """
+    if features.ndim != 2 or active_backend() != "compiled":
+        return None
+    if cached is not None and cached.serves(mdp, features, params, moments, expert, solution):
+        return cached
     n, n_features = mdp.n_states, features.shape[-1]
     weight, bias = params
-    written = [weight, moments[0], moments[1], grads[0], *solution]
-    shapes: list[tuple[int, ...]] = [(n_features,), (n_features,), (n_features,)]
-    shapes += [(n_features,), (n,), (n,)]
-    names = ["weight", "exp_avg", "exp_avg_sq", "gradient", "values", "adjoint"]
+    named: list[tuple[str, torch.Tensor | None, tuple[int, ...]]]
+    named = [("weight", weight, (n_features,)), ("exp_avg", moments[0], (n_features,))]
+    named += [("exp_avg_sq", moments[1], (n_features,))]
+    named += [("values", solution[0], (n,)), ("adjoint", solution[1], (n,))]
     if bias is not None:
-        extra = [bias, moments[2], moments[3], grads[1]]
-        present = [t for t in extra if t is not None]
-        if len(present) < len(extra):
-            raise ValueError("the bias's moments or gradient are missing (the reward has a bias)")
-        written += present
-        shapes += [()] * 4
-        names += ["bias", "bias's exp_avg", "bias's exp_avg_sq", "bias's gradient"]
-    tensors = [features, expert, *written]
-    for name, t, shape in zip(
-        ["features", "expert", *names], tensors, [(n, n_features), (n,), *shapes], strict=True
-    ):
-        if tuple(t.shape) != shape:
-            raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+        if moments[2] is None or moments[3] is None:
+            raise ValueError("the bias's moments are missing (the reward has a bias)")
+        named += [("bias", bias, ()), ("bias's exp_avg", moments[2], ())]
+        named += [("bias's exp_avg_sq", moments[3], ())]
+    written = [t for _, t, _ in named if t is not None]
+    _check_shapes([("features", features, (n, n_features)), ("expert", expert, (n,)), *named])
     if (
         mdp.horizon is not None
         or mdp.discount >= 1
         or mdp.dtype != torch.float64
         or n > NEWTON_COMPILED_MAX_STATES
         or not all(t.is_contiguous() for t in written)  # (written through views)
-        or not use_compiled(*tensors, mdp=mdp, autograd=False)
+        or not use_compiled(features, expert, *written, mdp=mdp, autograd=False)
     ):
         return None
-    return compiled.linear_maxent_step(
-        mdp, features, params, grads, moments, expert, solution, planner, objective, adam
-    )
+    return compiled.LinearMaxEntCall(mdp, features, params, moments, expert, solution)
+
+
+def _check_shapes(named: list[tuple[str, torch.Tensor | None, tuple[int, ...]]]) -> None:
+    """Raise ValueError naming the first (name, tensor, shape) whose tensor is missing or
+    has another shape (the compiled step reads them without bounds checks)."""
+    for name, t, shape in named:
+        if t is None:
+            raise ValueError(f"{name} is missing (the reward has a bias)")
+        if tuple(t.shape) != tuple(shape):
+            raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(t.shape)}")

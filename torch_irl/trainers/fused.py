@@ -20,6 +20,7 @@ runs (docs/algorithms/maxent.md#the-compiled-step lists the conditions).
 from __future__ import annotations
 
 import numbers
+import weakref
 from collections.abc import Sequence
 from typing import Any, Protocol
 
@@ -30,13 +31,17 @@ from torch.optim import optimizer as optimizers
 
 from torch_irl import ops
 from torch_irl.mdp import TabularMDP
-from torch_irl.ops import LinearMaxEntStep
+from torch_irl.ops import LinearMaxEntCall, LinearMaxEntStep
 from torch_irl.planning.bellman import default_tol
 from torch_irl.planning.newton import NEWTON_MAX_STEPS, NEWTON_PATIENCE
 from torch_irl.planning.soft import SoftValueIteration, choose_solver
 from torch_irl.rewards import LinearReward
 
 __all__ = ["Trainer", "adam_hyper", "linear_step"]
+
+#: Each trainer's compiled call (``ops.linear_maxent_call``), kept while it serves the
+#: trainer's tensors, so that a step pays for its checks and views only when they change.
+_CALLS: weakref.WeakKeyDictionary[Any, LinearMaxEntCall] = weakref.WeakKeyDictionary()
 
 
 class Trainer(Protocol):
@@ -56,7 +61,12 @@ _ADAM_OFF = ("amsgrad", "maximize", "capturable", "differentiable", "fused", "fo
 
 
 def _real(x: Any) -> bool:
-    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+    # (float and int first: the ABC check of numbers.Real costs microseconds)
+    return (
+        type(x) is float
+        or type(x) is int
+        or (isinstance(x, numbers.Real) and not isinstance(x, bool))
+    )
 
 
 def _hooked(model: nn.Module, optimizer: torch.optim.Optimizer, params: list[Any]) -> bool:
@@ -94,7 +104,7 @@ def adam_hyper(
     if type(optimizer) is not torch.optim.Adam or len(optimizer.param_groups) != 1:
         return None
     group = optimizer.param_groups[0]
-    if any(group.get(key) for key in _ADAM_OFF) or group.get("decoupled_weight_decay"):
+    if any(map(group.get, _ADAM_OFF)) or group.get("decoupled_weight_decay"):
         return None
     if len(group["params"]) != len(params) or any(
         a is not b for a, b in zip(group["params"], params, strict=True)
@@ -146,26 +156,34 @@ def linear_step(trainer: Trainer, scale: float) -> LinearMaxEntStep | None:
     if adam is None:
         return None
     states = [trainer.optimizer.state[p] for p in params]
-    # New gradient tensors, as autograd makes after zero_grad(): one held from an earlier
-    # step keeps its values.
-    grads = [torch.empty_like(p) for p in params]
     solution = planner.solution_in_place()
     if solution is None:
         return None
-    tol = default_tol(mdp.dtype) if planner.tol is None else planner.tol
-    taken = ops.linear_maxent_step(
+    moments = (
+        states[0]["exp_avg"],
+        states[0]["exp_avg_sq"],
+        states[1]["exp_avg"] if len(states) == 2 else None,
+        states[1]["exp_avg_sq"] if len(states) == 2 else None,
+    )
+    weight, bias = params[0], params[1] if len(params) == 2 else None
+    call = ops.linear_maxent_call(
         mdp,
         trainer.features,
-        (model.weight, model.bias),
-        (grads[0], grads[1] if len(grads) == 2 else None),
-        (
-            states[0]["exp_avg"],
-            states[0]["exp_avg_sq"],
-            states[1]["exp_avg"] if len(states) == 2 else None,
-            states[1]["exp_avg_sq"] if len(states) == 2 else None,
-        ),
+        (weight, bias),
+        moments,
         trainer.expert.visitation,
         solution,
+        cached=_CALLS.get(trainer),
+    )
+    if call is None:
+        return None
+    _CALLS[trainer] = call
+    # New gradient tensors, as autograd makes after zero_grad(): one held from an earlier
+    # step keeps its values.
+    grads = [torch.empty_like(p) for p in params]
+    tol = default_tol(mdp.dtype) if planner.tol is None else planner.tol
+    taken = call(
+        (grads[0], grads[1] if len(grads) == 2 else None),
         (planner.temperature, tol, planner.max_iters, NEWTON_MAX_STEPS, NEWTON_PATIENCE),
         (scale, config.l1, config.l2, config.grad_clip or 0.0),
         adam,
@@ -174,6 +192,8 @@ def linear_step(trainer: Trainer, scale: float) -> LinearMaxEntStep | None:
         return None
     for p, g, state in zip(params, grads, states, strict=True):
         p.grad = g
-        state["step"] += 1
+        # Adam's ``step += 1`` on its float32 count (exact: t + 1 is exact in float64 and
+        # rounds to float32 as the float32 sum does), at a third of the in-place add's cost.
+        state["step"].fill_(float(state["step"]) + 1)
     planner.recorded_in_place(adjoint_iters=1)
     return taken

@@ -34,6 +34,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DenseNewton",
+    "LinearMaxEntCall",
     "LinearMaxEntStep",
     "OccupancyOperator",
     "anderson_differences",
@@ -401,6 +402,158 @@ class LinearMaxEntStep:
 
 _NO_BIAS = np.zeros(0)
 
+Tensors = tuple[torch.Tensor | None, ...]
+
+
+def _storage(tensors: Tensors) -> tuple[Any, ...]:
+    """Where each tensor's elements lie: (address, shape, strides), None for None."""
+    return tuple(None if t is None else (t.data_ptr(), t.shape, t.stride()) for t in tensors)
+
+
+def _vector(t: torch.Tensor | None) -> np.ndarray:
+    """The kernel's view of a parameter-shaped tensor: a 0-d bias as a 1-vector, no bias
+    as an empty one."""
+    if t is None:
+        return _NO_BIAS
+    return (t.view(1) if t.ndim == 0 else t).detach().numpy()
+
+
+class LinearMaxEntCall:
+    """The compiled MaxEnt step bound to its tensors (``torch_irl.ops.linear_maxent_call``
+    checks them and builds it): the kernel's views of the MDP, the features, the expert
+    visitation, the parameters, Adam's moments and the solution are taken once, so that a
+    run of steps on the same tensors pays per step only for its numbers and gradients.
+
+    Args:
+        mdp: the MDP.
+        features: (S, F) Φ.
+        params: (w, and b or None).
+        moments: Adam's exp_avg and exp_avg_sq of w, then of b (None without a bias).
+        expert: (S,) μ̃.
+        solution: the two (S,) tensors of the warm start, V and u, written in place.
+    """
+
+    def __init__(
+        self,
+        mdp: TabularMDP,
+        features: torch.Tensor,
+        params: tuple[torch.Tensor, torch.Tensor | None],
+        moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
+        expert: torch.Tensor,
+        solution: tuple[torch.Tensor, torch.Tensor],
+    ) -> None:
+        weight, bias = params
+        m_w, v_w, m_b, v_b = moments
+        self._mdp = mdp
+        tensors = (features, weight, bias, m_w, v_w, m_b, v_b, expert, *solution)
+        self._storage = _storage(tensors)
+        self._shapes = (weight.shape, None if bias is None else bias.shape)
+        self._views = (
+            mdp.next_state.numpy(),
+            mdp.prob.numpy(),
+            mdp.terminal.numpy(),
+            mdp.allowed.numpy(),
+            float(mdp.discount),
+            solution[0].numpy(),
+            solution[1].numpy(),
+            features.detach().numpy(),  # (any strides: a view, never a stale copy)
+            _vector(weight),
+            _vector(bias),
+            expert.detach().numpy(),
+            as_numpy(mdp.initial),
+            _vector(m_w),
+            _vector(v_w),
+            _vector(m_b),
+            _vector(v_b),
+        )
+
+    def serves(
+        self,
+        mdp: TabularMDP,
+        features: torch.Tensor,
+        params: tuple[torch.Tensor, torch.Tensor | None],
+        moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
+        expert: torch.Tensor,
+        solution: tuple[torch.Tensor, torch.Tensor],
+    ) -> bool:
+        """Whether these are the tensors the call was built for: the same MDP, and each
+        tensor's elements where they were (the views still read and write them). While
+        the call holds its views, the memory they point to cannot be given to another
+        tensor, so an equal address is the same memory."""
+        return mdp is self._mdp and self._storage == _storage(
+            (features, *params, *moments, expert, *solution)
+        )
+
+    def __call__(
+        self,
+        grads: tuple[torch.Tensor, torch.Tensor | None],
+        planner: tuple[float, float, int, int, int],
+        objective: tuple[float, float, float, float],
+        adam: tuple[float, float, float, float, float, float, float],
+    ) -> LinearMaxEntStep | None:
+        """One step (``torch_irl.ops.linear_maxent_step`` says what it writes and takes);
+        ``grads`` are new contiguous float64 CPU tensors shaped as the parameters.
+
+        Raises:
+            ValueError: ``grads`` that do not fit the parameters.
+        """
+        for name, g, shape in zip(
+            ("gradient", "bias's gradient"), grads, self._shapes, strict=True
+        ):
+            if shape is None or g is None:
+                if g is not None or shape is not None:
+                    has = "no bias: it must be None" if shape is None else "a bias: it is missing"
+                    raise ValueError(f"{name}: the reward has {has}")
+            elif (
+                g.shape != shape
+                or g.dtype != torch.float64
+                or not g.is_cpu
+                or not g.is_contiguous()
+            ):
+                raise ValueError(
+                    f"{name} must be a contiguous float64 CPU tensor of shape "
+                    f"{tuple(shape)}, got {g.dtype} on {g.device}, shape {tuple(g.shape)}, "
+                    f"strides {g.stride()}"
+                )
+        (nxt, prob, terminal, allowed, gamma, values, adjoint, phi, w, b, mu, p0, *moments) = (
+            self._views
+        )
+        temperature, tol, max_iters, max_steps, patience = planner
+        stats = np.empty(10)
+        dense._linear_maxent_step(
+            nxt,
+            prob,
+            terminal,
+            allowed,
+            gamma,
+            np.array([temperature, tol, _EPS64, max_iters, max_steps, patience], dtype=np.float64),
+            values,
+            adjoint,
+            phi,
+            w,
+            b,
+            mu,
+            p0,
+            np.array(objective, dtype=np.float64),
+            np.array(adam, dtype=np.float64),
+            *moments,
+            _vector(grads[0]),
+            _vector(grads[1]),
+            stats,
+        )
+        if stats[0] != 1.0:
+            return None
+        return LinearMaxEntStep(
+            int(stats[2]),
+            int(stats[3]),
+            float(stats[4]),
+            float(stats[5]),
+            float(stats[6]),
+            float(stats[7]),
+            float(stats[8]),
+            float(stats[9]),
+        )
+
 
 def linear_maxent_step(
     mdp: TabularMDP,
@@ -417,52 +570,8 @@ def linear_maxent_step(
     """One MaxEnt step for the linear reward r = Φw (+ b) with Adam, in one call (see
     ``torch_irl.ops.linear_maxent_step``); None where the step needs the reference (the
     parameters, moments and solution are then untouched)."""
-    weight, bias = params
-    stats = np.empty(10)
-    temperature, tol, max_iters, max_steps, patience = planner
-    m_w, v_w, m_b, v_b = moments
-
-    def view(t: torch.Tensor | None) -> np.ndarray:  # (a 0-d bias as a 1-vector)
-        if t is None:
-            return _NO_BIAS
-        return (t.view(1) if t.ndim == 0 else t).numpy()
-
-    dense._linear_maxent_step(
-        mdp.next_state.numpy(),
-        mdp.prob.numpy(),
-        mdp.terminal.numpy(),
-        mdp.allowed.numpy(),
-        float(mdp.discount),
-        np.array([temperature, tol, _EPS64, max_iters, max_steps, patience], dtype=np.float64),
-        solution[0].numpy(),
-        solution[1].numpy(),
-        as_numpy(features),
-        view(weight.detach()),
-        view(None if bias is None else bias.detach()),
-        as_numpy(expert),
-        as_numpy(mdp.initial),
-        np.array(objective, dtype=np.float64),
-        np.array(adam, dtype=np.float64),
-        view(m_w),
-        view(v_w),
-        view(m_b),
-        view(v_b),
-        view(grads[0]),
-        view(grads[1]),
-        stats,
-    )
-    if stats[0] != 1.0:
-        return None
-    return LinearMaxEntStep(
-        int(stats[2]),
-        int(stats[3]),
-        float(stats[4]),
-        float(stats[5]),
-        float(stats[6]),
-        float(stats[7]),
-        float(stats[8]),
-        float(stats[9]),
-    )
+    call = LinearMaxEntCall(mdp, features, params, moments, expert, solution)
+    return call(grads, planner, objective, adam)
 
 
 def valid_policy(mdp: TabularMDP, policy: torch.Tensor, atol: float) -> bool:
