@@ -17,6 +17,7 @@ from torch_irl.envs import gridworld, random_mdp
 from torch_irl.ops import compiled
 from torch_irl.ops.compiled import layout as tables
 from torch_irl.ops.compiled import runtime
+from torch_irl.planning import state_visitation
 
 NEEDS_NUMBA = pytest.mark.skipif(not compiled.available(), reason="Numba is not installed")
 LAYOUTS = ["any K, A", "unrolled K, A", "blocked"]
@@ -289,13 +290,32 @@ def test_macro_cell_features_partition_the_grid():
         gridworld(4, macro_cells=5)
 
 
+def _counted(calls: dict[str, int], name: str):
+    """The kernel ``name`` of ``compiled.kernels``, counting its calls in ``calls``."""
+    kernel = getattr(compiled.kernels, name)
+
+    def call(*args):
+        calls[name] += 1
+        return kernel(*args)
+
+    return call
+
+
 @EVERY_LAYOUT
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_finite_horizon_kernels_equal_the_torch_reference(dtype, layout):
+@pytest.mark.parametrize("threaded", [False, True], ids=["one thread", "threaded"])
+def test_finite_horizon_kernels_equal_the_torch_reference(dtype, threaded, layout, monkeypatch):
+    """The backups and both forward recursions: by rows on one thread (a small table), and
+    the parallel gather through the transposed table (``threaded``: every call threaded)."""
     rng = np.random.default_rng(6)
     m = random_dense_mdp(rng, 12, 3, gamma=0.95, branching=4, n_terminal=2, disallow=0.3)
     mdp = to_tabular(m, horizon=7, dtype=dtype)
     _check_layout(mdp, layout)
+    if threaded:
+        monkeypatch.setattr(runtime, "SERIAL_MAX_ENTRIES", 0)
+    ran = {"_finite_occupancy_rows": 0, "_finite_occupancy": 0}
+    for name in ran:
+        monkeypatch.setattr(compiled.kernels, name, _counted(ran, name))
     reward = torch.tensor(rng.normal(size=(12, 3)), dtype=dtype)
     w = torch.tensor(rng.normal(size=(7, 12, 3)), dtype=dtype)
 
@@ -303,18 +323,24 @@ def test_finite_horizon_kernels_equal_the_torch_reference(dtype, layout):
         r = reward.clone().requires_grad_()
         res = soft_value_iteration(mdp, r, temperature=0.7)
         lp = torch.where(mdp.decides, res.log_policy, torch.zeros_like(res.log_policy))
-        loss = (mdp.initial @ res.values[0]) + (w * lp.exp()).sum()  # cotangents on V and Q
+        # Cotangents on V, on Q (through exp(log π)) and on π.
+        loss = (mdp.initial @ res.values[0]) + (w * lp.exp()).sum() + (w.cos() * res.policy).sum()
         loss.backward()
-        return res, r.grad
+        visits = state_visitation(mdp, res.policy.detach(), state_action=True)
+        return res, r.grad, visits
 
-    fast, fast_grad = run()
+    fast, fast_grad, fast_visits = run()
+    by_rows = not threaded and layout != "blocked"  # (the gradient's recursion, the visits')
+    assert ran == {"_finite_occupancy_rows": 2 * by_rows, "_finite_occupancy": 2 * (not by_rows)}
     with ops.backend("reference"):
-        slow, slow_grad = run()
+        slow, slow_grad, slow_visits = run()
     tol = dict(rtol=1e-12, atol=1e-12) if dtype == torch.float64 else dict(rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(fast.values, slow.values, **tol)
     torch.testing.assert_close(fast.q_values, slow.q_values, **tol)
     torch.testing.assert_close(fast.log_policy, slow.log_policy, **tol)  # terminal rows too
+    torch.testing.assert_close(fast.policy, slow.policy, **tol)
     torch.testing.assert_close(fast_grad, slow_grad, **tol)
+    torch.testing.assert_close(fast_visits, slow_visits, **tol)
 
 
 def _ulps(got: np.ndarray, exact: np.ndarray, dtype) -> np.ndarray:

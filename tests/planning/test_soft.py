@@ -96,11 +96,13 @@ def test_finite_horizon_gradient_is_the_forward_pass(gradient):
 
 
 def _loss(res, mdp, weights_q):
-    """A loss touching V, Q (allowed entries) and log π, to test every output's cotangent."""
+    """A loss touching V, Q (allowed entries), log π and π, to test every output's
+    cotangent."""
     allowed = mdp.allowed if res.q_values.ndim == 2 else mdp.allowed.expand_as(res.q_values)
     q = torch.where(allowed, res.q_values, torch.zeros_like(res.q_values))
     lp = torch.where(allowed, res.log_policy, torch.zeros_like(res.log_policy))
-    return (res.values**2).sum() + (weights_q * q).sum() + (weights_q * lp.exp()).sum()
+    loss = (res.values**2).sum() + (weights_q * q).sum() + (weights_q * lp.exp()).sum()
+    return loss + (weights_q.cos() * res.policy).sum()
 
 
 @pytest.mark.parametrize("horizon", [None, 5])

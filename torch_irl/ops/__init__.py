@@ -222,9 +222,9 @@ def soft_backup(
 
 def backward_induction(
     mdp: TabularMDP, reward: torch.Tensor, temperature: float
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(V_t, Q_t, log π_t) ((H, S), (H, S, A), (H, S, A)) of a finite horizon's H soft
-    backups from V_H = 0 (``reference.backward_induction``)."""
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(V_t, Q_t, log π_t, π_t) ((H, S), (H, S, A), (H, S, A), (H, S, A)) of a finite
+    horizon's H soft backups from V_H = 0 (``reference.backward_induction``)."""
     if use_compiled(reward, mdp=mdp):
         return compiled.backward_induction(mdp, reward, temperature)
     return reference.backward_induction(mdp, reward, temperature)

@@ -197,9 +197,9 @@ def soft_backup(
 
 def backward_induction(
     mdp: TabularMDP, reward: torch.Tensor, temperature: float
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """A finite horizon's H soft backups: V_H = 0, Q_t = r + γ P V_{t+1}, V_t = τ log Σ_a
-    exp(Q_t/τ), log π_t = (Q_t − V_t)/τ.
+    exp(Q_t/τ), log π_t = (Q_t − V_t)/τ, and π_t.
 
     Args:
         mdp: the MDP, with a horizon H.
@@ -207,7 +207,7 @@ def backward_induction(
         temperature: τ > 0.
 
     Returns:
-        (V_t (H, S), Q_t (H, S, A), log π_t (H, S, A)) for t = 0..H−1.
+        (V_t (H, S), Q_t (H, S, A), log π_t (H, S, A), π_t (H, S, A)) for t = 0..H−1.
     """
     assert mdp.horizon is not None  # callers check
     v = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
@@ -218,7 +218,8 @@ def backward_induction(
         vs.append(v)
         qs.append(q)
     q_all = torch.stack(qs[::-1])
-    return torch.stack(vs[::-1]), q_all, log_softmax(q_all, temperature)
+    log_pi = log_softmax(q_all, temperature)
+    return torch.stack(vs[::-1]), q_all, log_pi, log_pi.exp()
 
 
 def _live(mdp: TabularMDP, x: torch.Tensor) -> torch.Tensor:

@@ -256,26 +256,32 @@ def _fixed_point_backward(
 
 
 class _SoftBackwardInduction(torch.autograd.Function):
-    """Finite-horizon (V_t, Q_t, log π_t), with the forward visitation recursion as backward
-    pass."""
+    """Finite-horizon (V_t, Q_t, log π_t, π_t), with the forward visitation recursion as
+    backward pass."""
 
     @staticmethod
     def forward(
         ctx: Any, reward: torch.Tensor, mdp: TabularMDP, temperature: float
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        v, q, log_pi = ops.backward_induction(mdp, reward, temperature)
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        v, q, log_pi, pi = ops.backward_induction(mdp, reward, temperature)
         ctx.mdp, ctx.temperature = mdp, temperature
-        ctx.save_for_backward(log_pi)
+        ctx.save_for_backward(log_pi, pi)
         ctx.set_materialize_grads(False)
-        return v, q, log_pi
+        return v, q, log_pi, pi
 
     @staticmethod
     @once_differentiable
     def backward(
-        ctx: Any, grad_v: Tensor | None, grad_q: Tensor | None, grad_log_pi: Tensor | None
+        ctx: Any,
+        grad_v: Tensor | None,
+        grad_q: Tensor | None,
+        grad_log_pi: Tensor | None,
+        grad_pi: Tensor | None,
     ) -> tuple[Any, ...]:
-        (log_pi,) = ctx.saved_tensors
+        log_pi, pi = ctx.saved_tensors
         mdp: TabularMDP = ctx.mdp
+        if grad_pi is not None:  # (∂π/∂ log π = π, entry by entry)
+            grad_log_pi = grad_pi * pi if grad_log_pi is None else grad_log_pi + grad_pi * pi
         grad_v, grad_q = _cotangents(mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi)
         _, pairs = finite_occupancy(mdp, log_pi, grad_v, grad_q, log=True)
         return pairs, None, None
@@ -394,10 +400,10 @@ def soft_value_iteration(
 
     if mdp.horizon is not None:
         if gradient == "implicit":
-            v, q, log_policy = _SoftBackwardInduction.apply(r, mdp, temperature)
-        else:
-            v, q, _ = ops.backward_induction(mdp, r, temperature)
-            log_policy = torch.log_softmax(q / temperature, dim=-1)
+            v, q, log_policy, policy = _SoftBackwardInduction.apply(r, mdp, temperature)
+            return PlanningResult(v, q, policy, log_policy, mdp.horizon, True)
+        v, q, _, _ = ops.backward_induction(mdp, r, temperature)
+        log_policy = torch.log_softmax(q / temperature, dim=-1)
         n, converged = mdp.horizon, True
     else:
         init = initial_values(mdp, values)

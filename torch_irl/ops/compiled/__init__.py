@@ -26,6 +26,7 @@ from torch_irl.ops.compiled.runtime import (
     available,
     chunk_size,
     scalar_type,
+    serial,
     set_threads,
 )
 
@@ -111,12 +112,17 @@ def soft_sweep(
 
 def backward_induction(
     mdp: TabularMDP, reward: torch.Tensor, temperature: float
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """A finite horizon's H soft backups from V_H = 0 in one call, as
-    ``reference.backward_induction``."""
+    ``reference.backward_induction`` (π from the exponentials the backups take)."""
     assert mdp.horizon is not None  # (the dispatch checks)
     return _backups(
-        mdp, reward, temperature, mdp.horizon, torch.zeros(mdp.n_states, dtype=mdp.dtype)
+        mdp,
+        reward,
+        temperature,
+        mdp.horizon,
+        torch.zeros(mdp.n_states, dtype=mdp.dtype),
+        policy=True,
     )
 
 
@@ -125,14 +131,20 @@ def soft_backup(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One soft backup from ``values`` with its Q and log π in one pass, as
     ``reference.soft_backup``."""
-    v, q, log_pi = _backups(mdp, reward, temperature, 1, values)
+    v, q, log_pi, _ = _backups(mdp, reward, temperature, 1, values, policy=False)
     return v[0], q[0], log_pi[0]
 
 
 def _backups(
-    mdp: TabularMDP, reward: torch.Tensor, temperature: float, horizon: int, last: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``horizon`` soft backups from V = ``last``: (V_t, Q_t, log π_t) for t = H−1..0."""
+    mdp: TabularMDP,
+    reward: torch.Tensor,
+    temperature: float,
+    horizon: int,
+    last: torch.Tensor,
+    policy: bool,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``horizon`` soft backups from V = ``last``: (V_t, Q_t, log π_t, π_t) for
+    t = H−1..0 (π_t with no rows unless ``policy``)."""
     table = layout_of(mdp)
     r = reward.detach()
     if mdp.has_disallowed:
@@ -140,6 +152,7 @@ def _backups(
     values = torch.empty(horizon, mdp.n_states, dtype=mdp.dtype)
     q = torch.empty(horizon, mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
     log_pi = torch.empty_like(q)
+    pi = torch.empty_like(q) if policy else q.new_empty(0, mdp.n_states, mdp.n_actions)
     scalar = scalar_type(mdp.dtype)
     set_threads(mdp.next_state.numel())
     kernels._backward_induction(
@@ -156,8 +169,9 @@ def _backups(
         values.numpy(),
         q.numpy(),
         log_pi.numpy(),
+        pi.numpy(),
     )
-    return values, q, log_pi
+    return values, q, log_pi, pi
 
 
 def finite_occupancy(
@@ -168,7 +182,10 @@ def finite_occupancy(
     log: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The finite-horizon forward recursion in one call, as ``reference.finite_occupancy``;
-    with ``log`` the kernel exponentiates log π chunk by chunk (no (H, S, A) temporary)."""
+    with ``log`` the kernel exponentiates log π a time step at a time (no (H, S, A)
+    temporary). A table small enough for one thread (``runtime.serial``), by rows, pushes
+    the mass forward through its rows; a larger one gathers it through the transposed
+    table, in parallel."""
     table = layout_of(mdp)
     pi = policy if policy.ndim == 3 else policy[None]
     c = (
@@ -179,17 +196,18 @@ def finite_occupancy(
     states = torch.zeros(mdp.n_states, dtype=mdp.dtype)
     pairs = torch.zeros(mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
     scalar = scalar_type(mdp.dtype)
+    sources = (as_numpy(pi), log, as_numpy(state_source), c, scalar(mdp.discount), scalar(0))
+    if serial(mdp.next_state.numel()) and not table.blocked:
+        kernels._finite_occupancy_rows(
+            table.actions, table.forward, *sources, table.terminal, states.numpy(), pairs.numpy()
+        )
+        return states, pairs
     set_threads(mdp.next_state.numel())
     kernels._finite_occupancy(
         table.chunk,
         table.actions,
         table.incoming(table.src_pair, table.prob_t),
-        as_numpy(pi),
-        log,
-        as_numpy(state_source),
-        c,
-        scalar(mdp.discount),
-        scalar(0),
+        *sources,
         table.terminal,
         states.numpy(),
         pairs.numpy(),

@@ -13,7 +13,8 @@ reference's signatures are in ``torch_irl.ops.compiled``):
 - ``_pair_weights`` and ``_occupancy_sweep``: the weights π·P of a policy and the step
   u ← b + γ P_πᵀ u with its norms;
 - ``_backward_induction`` and ``_finite_occupancy``: a finite horizon's H soft backups and
-  its H-step forward recursion, each in one call;
+  its H-step forward recursion, each in one call; ``_finite_occupancy_rows``, the forward
+  recursion on one thread for a small table, pushing mass through the table by rows;
 - ``_log_softmax_rows`` and ``_log_softmax_grad``: log softmax(x/τ) over a small last axis
   and its vector-Jacobian product;
 - ``_anderson_differences``: the vector work of an Anderson-accelerated step;
@@ -49,6 +50,8 @@ if numba is not None:
     _jit = numba.njit(
         parallel=True, cache=True, nogil=True, fastmath={"reassoc", "contract", "afn"}
     )
+    #: The same options on one thread, for a kernel written for small tables.
+    _serial = numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "afn"})
 
     @numba.njit(cache=True, nogil=True)
     def _buffers(n_states: Any, n_actions: Any, dtype: Any) -> Any:  # pragma: no cover
@@ -335,9 +338,11 @@ if numba is not None:
         values: Any,
         q_out: Any,
         log_pi: Any,
+        policy: Any,
     ) -> None:  # pragma: no cover
         # values (H, S), q_out and log_pi (H, S, A) from V_H = last (S,); r is −inf on
-        # disallowed actions.
+        # disallowed actions; policy (H, S, A) receives π = e^x / Σ e^x (the exponentials
+        # at hand), or nothing where it has no rows.
         horizon, n_states, n_actions = q_out.shape[0], q_out.shape[1], len(actions)
         n_chunks = (n_states + chunk - 1) // chunk
         # As in _soft_sweep: x holds q, then (q − max q)/τ, e its exponentials.
@@ -378,6 +383,12 @@ if numba is not None:
                     values[t, s] += tau * log_total[s - lo]
                     for a in range(n_actions):
                         log_pi[t, s, a] = x[j + a] - log_total[s - lo]
+                if policy.shape[0] > 0:
+                    for s in range(lo, hi):
+                        j = (s - lo) * n_actions
+                        inv_total = 1 / total[s - lo]
+                        for a in range(n_actions):
+                            policy[t, s, a] = e[j + a] * inv_total
                 for i in range(term_ptr[c], term_ptr[c + 1]):
                     # No decision: value 0, Q = 0 on allowed actions, π uniform over them.
                     s = term_idx[i]
@@ -390,6 +401,8 @@ if numba is not None:
                     for a in range(n_actions):
                         if r[s, a] > -np.inf:
                             log_pi[t, s, a] = -np.log(n_allowed)
+                            if policy.shape[0] > 0:
+                                policy[t, s, a] = 1 / n_allowed
 
     @_jit
     def _finite_occupancy(
@@ -440,6 +453,54 @@ if numba is not None:
                 for c in prange(n_chunks):
                     lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
                     _gather(t0, t1, t2, t3, c, lo, hi, mass, carry, lo, 0, gamma)
+
+    @_serial
+    def _finite_occupancy_rows(
+        actions: Any,
+        forward: Any,
+        policy: Any,
+        is_log: Any,
+        state_source: Any,
+        action_source: Any,
+        gamma: Any,
+        zero: Any,
+        terminal: Any,
+        states: Any,
+        pairs: Any,
+    ) -> None:  # pragma: no cover
+        # _finite_occupancy on one thread, pushing each pair's mass forward through the
+        # table by rows (forward: (k_axis, next_state (S·A, K), prob (S·A, K), 0)) instead of
+        # gathering it through the transposed table: each time step reads the policy and the
+        # table once, in order, with no CSR row bounds and no pair indices (2.5× faster at
+        # 32 × 32, H = 50; docs/performance.md). The arguments are _finite_occupancy's.
+        horizon = state_source.shape[0]
+        n_states, n_actions = pairs.shape[0], len(actions)
+        k_axis, next_state, prob = forward[0], forward[1], forward[2]
+        n_succ = len(k_axis)
+        carry = np.zeros(n_states, states.dtype)  # Σ mass · P into each state, before γ
+        pushed = np.zeros(n_states, states.dtype)
+        e = np.empty(n_states * n_actions, states.dtype)
+        scratch = np.empty_like(e)
+        for t in range(horizon):
+            tp = t if policy.shape[0] > 1 else 0
+            pi = policy[tp].reshape(-1)
+            if is_log:
+                exp_array(pi, e, scratch)
+                pi = e
+            pushed[:] = zero
+            for s in range(n_states):
+                live = not terminal[s]
+                u = state_source[t, s] + gamma * carry[s] if live else zero
+                states[s] += u
+                for a in range(n_actions):
+                    j = s * n_actions + a
+                    m = pi[j] * u if live else zero  # (terminal rows: never read)
+                    if action_source.shape[0] > 0:
+                        m += action_source[t, s, a]
+                    pairs[s, a] += m
+                    for k in range(n_succ):
+                        pushed[next_state[j, k]] += m * prob[j, k]
+            carry, pushed = pushed, carry
 
     @_jit
     def _log_softmax_rows(chunk: Any, x: Any, inv_tau: Any, zero: Any, out: Any) -> None:

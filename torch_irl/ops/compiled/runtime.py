@@ -28,6 +28,7 @@ __all__ = [
     "chunk_size",
     "numba",
     "scalar_type",
+    "serial",
     "set_threads",
 ]
 
@@ -47,12 +48,18 @@ def chunk_size(n_states: int) -> int:
     return int(min(4096, max(64, 2 ** int(math.log2(max(1, n_states // 32))))))
 
 
+def serial(entries: int) -> bool:
+    """Whether a call over ``entries`` entries runs on one thread: below
+    :data:`SERIAL_MAX_ENTRIES`."""
+    return entries < SERIAL_MAX_ENTRIES
+
+
 def set_threads(entries: int) -> None:
-    """Numba's thread count for a call over ``entries`` entries: one below
-    :data:`SERIAL_MAX_ENTRIES`, else torch's (so that ``torch.set_num_threads`` governs both),
-    at most Numba's own limit."""
+    """Numba's thread count for a call over ``entries`` entries: one where :func:`serial`,
+    else torch's (so that ``torch.set_num_threads`` governs both), at most Numba's own
+    limit."""
     assert numba is not None
-    if entries < SERIAL_MAX_ENTRIES:
+    if serial(entries):
         numba.set_num_threads(1)
         return
     numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
