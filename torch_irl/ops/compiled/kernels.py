@@ -471,8 +471,9 @@ if numba is not None:
         # _finite_occupancy on one thread, pushing each pair's mass forward through the
         # table by rows (forward: (k_axis, next_state (S·A, K), prob (S·A, K), 0)) instead of
         # gathering it through the transposed table: each time step reads the policy and the
-        # table once, in order, with no CSR row bounds and no pair indices (2.5× faster at
-        # 32 × 32, H = 50; docs/performance.md). The arguments are _finite_occupancy's.
+        # table once, in order, with no CSR row bounds and no pair indices (on one thread,
+        # 3.4× faster on a 5 × 5 grid with H = 20, 1.2× on 32 × 32 with H = 50;
+        # docs/performance.md). The arguments are _finite_occupancy's.
         horizon = state_source.shape[0]
         n_states, n_actions = pairs.shape[0], len(actions)
         k_axis, next_state, prob = forward[0], forward[1], forward[2]
