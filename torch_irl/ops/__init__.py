@@ -21,7 +21,8 @@ are what the package calls; each asks :func:`use_compiled` once and runs one of 
 - ``linear_maxent_step``: a whole step of MaxEnt IRL for a linear reward with Adam on such
   an MDP in one compiled call (``torch_irl.trainers.fused``). Its definition is the
   trainer's step through the planner, autograd and ``torch.optim.Adam``, which runs where
-  this returns None.
+  this returns None. ``linear_maxent_call`` binds it to its tensors for a run of steps
+  (the checks and views made once, again when a tensor moves).
 
 The rule (:func:`use_compiled`): an op runs compiled when the compiled backend is active
 (Numba installed, ``TORCH_IRL_KERNELS=torch`` not set in the environment, not overridden by
