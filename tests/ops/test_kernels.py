@@ -327,11 +327,12 @@ def test_finite_horizon_kernels_equal_the_torch_reference(dtype, threaded, layou
         loss = (mdp.initial @ res.values[0]) + (w * lp.exp()).sum() + (w.cos() * res.policy).sum()
         loss.backward()
         visits = state_visitation(mdp, res.policy.detach(), state_action=True)
-        return res, r.grad, visits
+        stationary = state_visitation(mdp, res.policy[0].detach(), state_action=True)
+        return res, r.grad, torch.stack([visits, stationary])
 
     fast, fast_grad, fast_visits = run()
-    by_rows = not threaded and layout != "blocked"  # (the gradient's recursion, the visits')
-    assert ran == {"_finite_occupancy_rows": 2 * by_rows, "_finite_occupancy": 2 * (not by_rows)}
+    by_rows = not threaded and layout != "blocked"  # (the gradient's recursion, two visits)
+    assert ran == {"_finite_occupancy_rows": 3 * by_rows, "_finite_occupancy": 3 * (not by_rows)}
     with ops.backend("reference"):
         slow, slow_grad, slow_visits = run()
     tol = dict(rtol=1e-12, atol=1e-12) if dtype == torch.float64 else dict(rtol=1e-5, atol=1e-5)
@@ -475,3 +476,23 @@ def test_mdps_that_share_a_table_share_its_layout_which_goes_with_the_table():
     del mdp, table
     gc.collect()
     assert ref() is None and key not in tables._CACHE
+
+
+@NEEDS_NUMBA
+def test_a_table_whose_memory_moves_gets_a_new_layout():
+    """A tensor moved by ``share_memory_()`` (as ``torch.multiprocessing`` moves what it
+    sends) keeps its identity, not its address: the layout's views of the old memory must
+    not be read. New probabilities written after the move are what the solve sees."""
+    mdp = gridworld(12, slip=0.2, discount=0.9).mdp
+    reward = torch.randn(mdp.n_states, generator=torch.Generator().manual_seed(3)).double()
+    table = tables.layout_of(mdp)
+    soft_value_iteration(mdp, reward, solver="sweeps")  # (the layout in use)
+    mdp.prob.share_memory_()
+    mdp.terminal.share_memory_()
+    flipped = mdp.prob.flip(-1)  # (another valid distribution over the same successors)
+    mdp.prob.copy_(flipped)
+    assert tables.layout_of(mdp) is not table
+    fast = soft_value_iteration(mdp, reward, solver="sweeps")
+    with ops.backend("reference"):
+        slow = soft_value_iteration(mdp, reward, solver="sweeps")
+    torch.testing.assert_close(fast.values, slow.values, rtol=1e-9, atol=1e-9)

@@ -247,11 +247,21 @@ def _new_storage(t: MaxEntIRL, what: str) -> None:
         t.features = wide[:, ::2]  # (the same values, every second column of a wider table)
     elif what == "features in place":
         t.features[:, 0] += 1.0  # (a new table in the same tensor)
+    elif what == "MDP's table":  # (as torch.multiprocessing moves what it sends)
+        for x in (t.mdp.next_state, t.mdp.prob, t.mdp.terminal, t.mdp.allowed, t.mdp.initial):
+            x.share_memory_()
 
 
 @pytest.mark.parametrize(
     "what",
-    ["parameter", "optimizer state", "planner state", "strided features", "features in place"],
+    [
+        "parameter",
+        "optimizer state",
+        "planner state",
+        "strided features",
+        "features in place",
+        "MDP's table",
+    ],
 )
 def test_tensors_moved_or_changed_between_steps_are_read_where_they_now_are(what, monkeypatch):
     """The compiled call keeps its views of the trainer's tensors from step to step; one
@@ -274,6 +284,25 @@ def test_tensors_moved_or_changed_between_steps_are_read_where_they_now_are(what
         _new_storage(slow, what)
         slow.fit()
     assert_same_runs(fast, slow)
+
+
+def test_a_trainer_that_cannot_be_weakly_referenced_still_takes_compiled_steps(monkeypatch):
+    """``Trainer`` is a protocol: an object without weak references (here one with
+    ``__slots__``) gets a call built at every step instead of one kept."""
+    problem = random_problem(7)
+    counter = Counter(monkeypatch)
+    t = trainer(problem, max_steps=30)
+    t.fit(steps=1)  # (Adam's state)
+
+    class Slotted:
+        __slots__ = ("config", "expert", "features", "mdp", "model", "optimizer", "planner")
+
+    view = Slotted()
+    for name in Slotted.__slots__:
+        setattr(view, name, getattr(t, name))
+    for _ in range(3):
+        assert fused.linear_step(view, t._scale) is not None
+    assert counter.taken == 3
 
 
 def test_a_backend_switched_between_steps_is_followed(monkeypatch):

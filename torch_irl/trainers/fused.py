@@ -134,6 +134,27 @@ def adam_hyper(
     )
 
 
+def _kept(trainer: Trainer) -> LinearMaxEntCall | None:
+    """The call kept for ``trainer`` (None for one that cannot be weakly referenced)."""
+    try:
+        return _CALLS.get(trainer)
+    except TypeError:
+        return None
+
+
+def _keep(trainer: Trainer, call: LinearMaxEntCall | None) -> None:
+    """Keep ``call`` for ``trainer``'s next step, or drop the kept one (None), so that no
+    tensor is held for a step that runs the reference. (Nothing is kept for a trainer
+    that cannot be weakly referenced: its calls are built every step.)"""
+    try:
+        if call is None:
+            _CALLS.pop(trainer, None)
+        else:
+            _CALLS[trainer] = call
+    except TypeError:
+        pass
+
+
 def linear_step(trainer: Trainer, scale: float) -> LinearMaxEntStep | None:
     """Take ``trainer``'s next step in one compiled call, with the gradient divided by
     ``scale`` (the expected decisions per trajectory), and leave its state as the reference
@@ -173,11 +194,11 @@ def linear_step(trainer: Trainer, scale: float) -> LinearMaxEntStep | None:
         moments,
         trainer.expert.visitation,
         solution,
-        cached=_CALLS.get(trainer),
+        cached=_kept(trainer),
     )
+    _keep(trainer, call)
     if call is None:
         return None
-    _CALLS[trainer] = call
     # New gradient tensors, as autograd makes after zero_grad(): one held from an earlier
     # step keeps its values.
     grads = [torch.empty_like(p) for p in params]

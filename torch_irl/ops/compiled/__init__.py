@@ -424,8 +424,17 @@ Tensors = tuple[torch.Tensor | None, ...]
 
 
 def _storage(tensors: Tensors) -> tuple[Any, ...]:
-    """Where each tensor's elements lie: (address, shape, strides), None for None."""
-    return tuple(None if t is None else (t.data_ptr(), t.shape, t.stride()) for t in tensors)
+    """Where and how each tensor's elements lie: (address, dtype, device, shape, strides),
+    None for None."""
+    return tuple(
+        None if t is None else (t.data_ptr(), t.dtype, t.device, t.shape, t.stride())
+        for t in tensors
+    )
+
+
+def _table(mdp: TabularMDP) -> Tensors:
+    """The MDP's tensors the compiled MaxEnt step reads."""
+    return (mdp.next_state, mdp.prob, mdp.terminal, mdp.allowed, mdp.initial)
 
 
 def _vector(t: torch.Tensor | None) -> np.ndarray:
@@ -464,7 +473,7 @@ class LinearMaxEntCall:
         m_w, v_w, m_b, v_b = moments
         self._mdp = mdp
         tensors = (features, weight, bias, m_w, v_w, m_b, v_b, expert, *solution)
-        self._storage = _storage(tensors)
+        self._storage = _storage(tensors + _table(mdp))
         self._shapes = (weight.shape, None if bias is None else bias.shape)
         self._views = (
             mdp.next_state.numpy(),
@@ -478,7 +487,7 @@ class LinearMaxEntCall:
             _vector(weight),
             _vector(bias),
             expert.detach().numpy(),
-            as_numpy(mdp.initial),
+            mdp.initial.numpy(),
             _vector(m_w),
             _vector(v_w),
             _vector(m_b),
@@ -495,11 +504,13 @@ class LinearMaxEntCall:
         solution: tuple[torch.Tensor, torch.Tensor],
     ) -> bool:
         """Whether these are the tensors the call was built for: the same MDP, and each
-        tensor's elements where they were (the views still read and write them). While
-        the call holds its views, the memory they point to cannot be given to another
-        tensor, so an equal address is the same memory."""
+        tensor, the MDP's included, with its elements where they were when the views were
+        taken, of the same dtype, device, shape and strides. Then each view addresses
+        exactly the tensor's elements as they are now, whatever happened in between (a
+        tensor whose memory was moved, by ``share_memory_()`` or ``p.data = ...``, has
+        another address)."""
         return mdp is self._mdp and self._storage == _storage(
-            (features, *params, *moments, expert, *solution)
+            (features, *params, *moments, expert, *solution, *_table(mdp))
         )
 
     def __call__(

@@ -20,9 +20,9 @@ reference's signatures are in ``torch_irl.ops.compiled``):
 - ``_anderson_differences``: the vector work of an Anderson-accelerated step;
 - ``_valid_policy_rows``: the row checks of ``TabularMDP.check_policy``.
 
-Every kernel but ``_finite_occupancy_rows`` (which pushes mass along the rows of the
-table by rows) reads the table through one sparse product, ``_gather``, compiled for the
-layouts of ``torch_irl.ops.compiled.layout``; the exponentials and logarithms run as
+Every kernel but ``_finite_occupancy_rows`` (which pushes mass along the forward table's
+rows) reads the table through one sparse product, ``_gather``, compiled for the layouts of
+``torch_irl.ops.compiled.layout``; the exponentials and logarithms run as
 vectorised loops (``torch_irl.ops.compiled.vecmath``). The gather lives in this file, not
 its own: Numba checks a cached kernel against its own source file only, so a kernel and
 the compiled code it inlines are kept together (``vecmath`` is the exception; see

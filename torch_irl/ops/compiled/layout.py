@@ -85,8 +85,9 @@ class Layout:
 
 #: The layouts, by the table's successor tensor (weakly: a layout goes with its table), so
 #: that MDPs sharing a table (``TabularMDP.replace``) share its layout too. Each entry holds
-#: weak references to the probability and terminal tensors it was built from and whether
-#: its axes are unrolled (:func:`axis`), which a cached layout must match. (Not keyed by
+#: weak references to the probability and terminal tensors it was built from, whether its
+#: axes are unrolled (:func:`axis`) and where the table's tensors kept their elements
+#: (:func:`_addresses`), which a cached layout must match. (Not keyed by
 #: the probabilities: a layout holds views of them, which would keep its key alive.)
 #: Keyed by id(), the entry dropped when the tensor goes (tensors compare elementwise, so
 #: they cannot key a WeakKeyDictionary).
@@ -156,9 +157,14 @@ def layout_of(mdp: TabularMDP) -> Layout:
         _CACHE[key] = []
         weakref.finalize(mdp.next_state, _CACHE.pop, key, None)
     entries = _CACHE[key]
-    for prob, terminal, unrolled_axes, cached in entries:
+    where = _addresses(mdp)
+    for entry in entries:
+        prob, terminal, unrolled_axes, addresses, cached = entry
         if prob() is mdp.prob and terminal() is mdp.terminal and unrolled_axes == constant_axes:
-            return cached
+            if addresses == where:
+                return cached
+            _drop(entries, entry)  # (a tensor's memory has moved: its views are stale)
+            break
     n_states, n_actions, n_succ = mdp.next_state.shape
     n_pairs = n_states * n_actions
     blocked = use_blocks(mdp)
@@ -204,13 +210,21 @@ def layout_of(mdp: TabularMDP) -> Layout:
         terminal=as_numpy(mdp.terminal),
         weight=np.zeros(0, dtype=as_numpy(mdp.prob).dtype),
     )
-    entry = (weakref.ref(mdp.prob), weakref.ref(mdp.terminal), constant_axes, table)
+    entry = (weakref.ref(mdp.prob), weakref.ref(mdp.terminal), constant_axes, where, table)
     entries.append(entry)
     # A copy of the MDP with tensors of its own but the same successors (``mdp.to(dtype=...)``
     # keeps the int64 ``next_state``) gets an entry of its own: it goes with those tensors.
     weakref.finalize(mdp.prob, _drop, entries, entry)
     weakref.finalize(mdp.terminal, _drop, entries, entry)
     return table
+
+
+def _addresses(mdp: TabularMDP) -> tuple[int, int, int]:
+    """Where the table's tensors keep their elements. A layout holds views of them; a
+    tensor whose memory moves (``share_memory_()``, as ``torch.multiprocessing`` does when
+    it sends one) keeps its identity but not its address, and the views would read the
+    freed memory."""
+    return mdp.next_state.data_ptr(), mdp.prob.data_ptr(), mdp.terminal.data_ptr()
 
 
 def _drop(entries: list[tuple[Any, ...]], entry: tuple[Any, ...]) -> None:
