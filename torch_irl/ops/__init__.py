@@ -416,8 +416,9 @@ def linear_maxent_call(
     takes a step as :func:`linear_maxent_step` does, ``grads`` new contiguous float64 CPU
     tensors shaped as the parameters. ``cached``, a call this returned before, is returned
     again where the tensors are still the ones it was built for (``cached.serves``: the
-    same MDP, each tensor's elements where they were) and the compiled backend is still
-    active; otherwise the tensors are checked and a new call is built.
+    same MDP, and each tensor, the MDP's included, with its elements where and as they
+    were) and the compiled backend is still active; otherwise the tensors are checked and a
+    new call is built.
 
     Returns None where :func:`linear_maxent_step` would, for a reason its tensors give.
 

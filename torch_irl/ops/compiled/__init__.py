@@ -44,7 +44,6 @@ __all__ = [
     "dense_soft_newton",
     "expected_next",
     "finite_occupancy",
-    "linear_maxent_step",
     "log_softmax",
     "log_softmax_backward",
     "push",
@@ -396,8 +395,9 @@ def dense_soft_newton(
 
 @dataclass(frozen=True)
 class LinearMaxEntStep:
-    """What :func:`linear_maxent_step` reports of a step it took (the parameters, their
-    gradients, Adam's moments and the solution are written in place).
+    """What ``torch_irl.ops.linear_maxent_step`` (a :class:`LinearMaxEntCall`) reports of a
+    step it took (the parameters, their gradients, Adam's moments and the solution are
+    written in place).
 
     Attributes:
         n_iters, newton_steps: the solve's backups and Newton steps.
@@ -582,25 +582,6 @@ class LinearMaxEntCall:
             float(stats[8]),
             float(stats[9]),
         )
-
-
-def linear_maxent_step(
-    mdp: TabularMDP,
-    features: torch.Tensor,
-    params: tuple[torch.Tensor, torch.Tensor | None],
-    grads: tuple[torch.Tensor, torch.Tensor | None],
-    moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
-    expert: torch.Tensor,
-    solution: tuple[torch.Tensor, torch.Tensor],
-    planner: tuple[float, float, int, int, int],
-    objective: tuple[float, float, float, float],
-    adam: tuple[float, float, float, float, float, float, float],
-) -> LinearMaxEntStep | None:
-    """One MaxEnt step for the linear reward r = Φw (+ b) with Adam, in one call (see
-    ``torch_irl.ops.linear_maxent_step``); None where the step needs the reference (the
-    parameters, moments and solution are then untouched)."""
-    call = LinearMaxEntCall(mdp, features, params, moments, expert, solution)
-    return call(grads, planner, objective, adam)
 
 
 def valid_policy(mdp: TabularMDP, policy: torch.Tensor, atol: float) -> bool:
