@@ -283,7 +283,7 @@ class _SoftBackwardInduction(torch.autograd.Function):
         if grad_pi is not None:  # (∂π/∂ log π = π, entry by entry)
             grad_log_pi = grad_pi * pi if grad_log_pi is None else grad_log_pi + grad_pi * pi
         grad_v, grad_q = _cotangents(mdp, log_pi, ctx.temperature, grad_v, grad_q, grad_log_pi)
-        _, pairs = finite_occupancy(mdp, log_pi, grad_v, grad_q, log=True)
+        _, pairs = finite_occupancy(mdp, pi, grad_v, grad_q)  # (π at hand: no exp again)
         return pairs, None, None
 
 

@@ -432,9 +432,17 @@ def _storage(tensors: Tensors) -> tuple[Any, ...]:
     )
 
 
-def _table(mdp: TabularMDP) -> Tensors:
-    """The MDP's tensors the compiled MaxEnt step reads."""
-    return (mdp.next_state, mdp.prob, mdp.terminal, mdp.allowed, mdp.initial)
+def _bound(
+    mdp: TabularMDP,
+    features: torch.Tensor,
+    params: tuple[torch.Tensor, torch.Tensor | None],
+    moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
+    expert: torch.Tensor,
+    solution: tuple[torch.Tensor, torch.Tensor],
+) -> Tensors:
+    """Every tensor the compiled MaxEnt step reads or writes, the MDP's included."""
+    table = (mdp.next_state, mdp.prob, mdp.terminal, mdp.allowed, mdp.initial)
+    return (features, *params, *moments, expert, *solution, *table)
 
 
 def _vector(t: torch.Tensor | None) -> np.ndarray:
@@ -472,8 +480,7 @@ class LinearMaxEntCall:
         weight, bias = params
         m_w, v_w, m_b, v_b = moments
         self._mdp = mdp
-        tensors = (features, weight, bias, m_w, v_w, m_b, v_b, expert, *solution)
-        self._storage = _storage(tensors + _table(mdp))
+        self._storage = _storage(_bound(mdp, features, params, moments, expert, solution))
         self._shapes = (weight.shape, None if bias is None else bias.shape)
         self._views = (
             mdp.next_state.numpy(),
@@ -510,7 +517,7 @@ class LinearMaxEntCall:
         tensor whose memory was moved, by ``share_memory_()`` or ``p.data = ...``, has
         another address)."""
         return mdp is self._mdp and self._storage == _storage(
-            (features, *params, *moments, expert, *solution, *_table(mdp))
+            _bound(mdp, features, params, moments, expert, solution)
         )
 
     def __call__(
