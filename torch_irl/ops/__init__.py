@@ -236,15 +236,14 @@ def finite_occupancy(
     policy: torch.Tensor,
     state_source: torch.Tensor,
     action_source: torch.Tensor | None,
-    log: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(Σ_t u_t (S,), Σ_t (π_t u_t + c_t) (S, A)): the H-step forward recursion with (H, S)
-    state and optional (H, S, A) action sources, the policy (S, A) or (H, S, A), log π
-    where ``log`` (``reference.finite_occupancy``)."""
+    state and optional (H, S, A) action sources, the policy (S, A) or (H, S, A)
+    (``reference.finite_occupancy``)."""
     tensors = [policy, state_source] + ([] if action_source is None else [action_source])
     if use_compiled(*tensors, mdp=mdp):
-        return compiled.finite_occupancy(mdp, policy, state_source, action_source, log)
-    return reference.finite_occupancy(mdp, policy, state_source, action_source, log)
+        return compiled.finite_occupancy(mdp, policy, state_source, action_source)
+    return reference.finite_occupancy(mdp, policy, state_source, action_source)
 
 
 def occupancy_operator(mdp: TabularMDP, policy: torch.Tensor) -> OccupancyStep:

@@ -231,7 +231,6 @@ def finite_occupancy(
     policy: torch.Tensor,
     state_source: torch.Tensor,
     action_source: torch.Tensor | None,
-    log: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The forward recursion over t = 0..H−1 with sources injected at each step:
     u_t = b_t + γ P_{π,t−1}ᵀ(π_{t−1} u_{t−1} + c_{t−1}), mass on terminal states dropped.
@@ -239,16 +238,14 @@ def finite_occupancy(
     Args:
         mdp: the MDP, with a horizon H.
         policy: (H, S, A) or (S, A) policy, zero on disallowed actions (rows of terminal
-            states unused), or log π where ``log``.
+            states unused).
         state_source: (H, S) the sources b_t.
         action_source: optional (H, S, A) the sources c_t.
-        log: ``policy`` holds log π.
 
     Returns:
         (Σ_t u_t (S,), Σ_t (π_t u_t + c_t) (S, A)).
     """
     assert mdp.horizon is not None  # callers check
-    policy = policy.exp() if log else policy
     if mdp.has_terminal:
         policy = torch.where(mdp.terminal[:, None], torch.zeros_like(policy), policy)
     carry = torch.zeros(mdp.n_states, dtype=state_source.dtype, device=state_source.device)

@@ -87,8 +87,6 @@ def finite_occupancy(
     policy: torch.Tensor,
     state_source: torch.Tensor,
     action_source: torch.Tensor | None = None,
-    *,
-    log: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The forward recursion over t = 0..H-1 with sources injected at each step.
 
@@ -101,17 +99,12 @@ def finite_occupancy(
             terminal states are not used (they may hold anything).
         state_source: (H, S) mass injected at the states at each step.
         action_source: optional (H, S, A) mass injected at the state-action pairs.
-        log: ``policy`` holds log π instead (−inf on disallowed actions; the rows of
-            terminal states are never used), as the planners return it: the kernels then
-            exponentiate it as they go, without an (H, S, A) temporary.
 
     Returns:
         (Σ_t u_t (S,), Σ_t (π_t u_t + c_t) (S, A)).
     """
     assert mdp.horizon is not None  # callers check
-    if log and policy.ndim == 2:  # one (S, A) exponential, not one per step
-        policy, log = policy.exp(), False
-    return ops.finite_occupancy(mdp, policy, state_source, action_source, log)
+    return ops.finite_occupancy(mdp, policy, state_source, action_source)
 
 
 @torch.no_grad()

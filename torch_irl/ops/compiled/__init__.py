@@ -178,11 +178,9 @@ def finite_occupancy(
     policy: torch.Tensor,
     state_source: torch.Tensor,
     action_source: torch.Tensor | None,
-    log: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The finite-horizon forward recursion in one call, as ``reference.finite_occupancy``;
-    with ``log`` the kernel exponentiates log π a time step at a time (no (H, S, A)
-    temporary). A table small enough for one thread (``runtime.serial``), by rows, pushes
+    """The finite-horizon forward recursion in one call, as ``reference.finite_occupancy``.
+    A table small enough for one thread (``runtime.serial``), by rows, pushes
     the mass forward through its rows; a larger one gathers it through the transposed
     table, in parallel."""
     table = layout_of(mdp)
@@ -195,7 +193,7 @@ def finite_occupancy(
     states = torch.zeros(mdp.n_states, dtype=mdp.dtype)
     pairs = torch.zeros(mdp.n_states, mdp.n_actions, dtype=mdp.dtype)
     scalar = scalar_type(mdp.dtype)
-    sources = (as_numpy(pi), log, as_numpy(state_source), c, scalar(mdp.discount), scalar(0))
+    sources = (as_numpy(pi), as_numpy(state_source), c, scalar(mdp.discount), scalar(0))
     if serial(mdp.next_state.numel()) and not table.blocked:
         kernels._finite_occupancy_rows(
             table.actions, table.forward, *sources, table.terminal, states.numpy(), pairs.numpy()

@@ -57,7 +57,7 @@ if numba is not None:
     @numba.njit(cache=True, nogil=True)
     def _buffers(n_states: Any, n_actions: Any, dtype: Any) -> Any:  # pragma: no cover
         # Scratch for the vectorised passes over n_states states: three (n·A,) buffers and
-        # three (n,) rows. The finite-horizon kernels take one set per call (each chunk
+        # three (n,) rows. The finite-horizon backups take one set per call (each chunk
         # works on its part, H times over); a sweep takes one per chunk, since a fresh
         # (S·A,) set on every sweep would cost its page faults (3 × 40 MB at 10⁶ states).
         n = n_states * n_actions
@@ -411,7 +411,6 @@ if numba is not None:
         actions: Any,
         incoming: Any,
         policy: Any,
-        is_log: Any,
         state_source: Any,
         action_source: Any,
         gamma: Any,
@@ -420,25 +419,19 @@ if numba is not None:
         states: Any,
         pairs: Any,
     ) -> None:  # pragma: no cover
-        # policy (H or 1, S, A), or log π where is_log (exponentiated chunk by chunk);
-        # action_source (H or 0, S, A); states (S,), pairs (S, A); incoming: the transposed
-        # table with the source pairs as columns.
+        # policy (H or 1, S, A); action_source (H or 0, S, A); states (S,), pairs (S, A);
+        # incoming: the transposed table with the source pairs as columns.
         horizon = state_source.shape[0]
         n_states, n_actions = pairs.shape[0], len(actions)
         n_chunks = (n_states + chunk - 1) // chunk
         carry = np.zeros(n_states, states.dtype)
         mass = np.zeros(n_states * n_actions, states.dtype)
-        e_all, scratch_all, _, _ = _buffers(n_states, n_actions, states.dtype)
         t0, t1, t2, t3 = incoming
         for t in range(horizon):
             tp = t if policy.shape[0] > 1 else 0
             for c in prange(n_chunks):
                 lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
                 pi = policy[tp, lo:hi].reshape(-1)
-                if is_log:
-                    e = e_all[lo * n_actions : hi * n_actions]
-                    exp_array(pi, e, scratch_all[lo * n_actions : hi * n_actions])
-                    pi = e
                 for s in range(lo, hi):
                     live = not terminal[s]
                     u = state_source[t, s] + carry[s] if live else zero
@@ -460,7 +453,6 @@ if numba is not None:
         actions: Any,
         forward: Any,
         policy: Any,
-        is_log: Any,
         state_source: Any,
         action_source: Any,
         gamma: Any,
@@ -481,14 +473,9 @@ if numba is not None:
         n_succ = len(k_axis)
         carry = np.zeros(n_states, states.dtype)  # Σ mass · P into each state, before γ
         pushed = np.zeros(n_states, states.dtype)
-        e = np.empty(n_states * n_actions, states.dtype)
-        scratch = np.empty_like(e)
         for t in range(horizon):
             tp = t if policy.shape[0] > 1 else 0
             pi = policy[tp].reshape(-1)
-            if is_log:
-                exp_array(pi, e, scratch)
-                pi = e
             pushed[:] = zero
             for s in range(n_states):
                 live = not terminal[s]
