@@ -10,7 +10,7 @@ import torch
 from conftest import to_tabular
 from oracles import random_dense_mdp
 
-from torch_irl import ops
+from torch_irl import TabularMDP, ops
 
 pytestmark = pytest.mark.skipif(
     not ops.compiled.available(), reason="the compiled backend needs Numba"
@@ -37,16 +37,24 @@ def arguments(seed: int = 0) -> dict:
     }
 
 
+def finite_arguments(seed: int = 0) -> dict:
+    """``arguments`` on a finite horizon of 6 steps: no warm start."""
+    args = arguments(seed)
+    return dict(args, mdp=args["mdp"].replace(horizon=6), solution=None)
+
+
 def written(args: dict) -> list[torch.Tensor]:
-    return [args["params"][0], args["grads"][0], *args["moments"][:2], *args["solution"]]
+    return [args["params"][0], args["grads"][0], *args["moments"][:2], *(args["solution"] or ())]
 
 
-def test_a_step_writes_the_parameters_moments_and_solution():
-    args = arguments()
+@pytest.mark.parametrize("horizon", ["discounted", "finite"])
+def test_a_step_writes_the_parameters_moments_and_solution(horizon):
+    args = arguments() if horizon == "discounted" else finite_arguments()
     args["grads"][0].fill_(float("nan"))
     before = [t.clone() for t in written(args)]
     taken = ops.linear_maxent_step(**args)
-    assert taken is not None and taken.n_iters >= 1
+    assert taken is not None
+    assert taken.n_iters >= 1 if horizon == "discounted" else taken.n_iters == 6
     assert all(not torch.equal(a, b) for a, b in zip(before, written(args), strict=True))
     assert bool(torch.isfinite(args["grads"][0]).all())
 
@@ -67,6 +75,35 @@ def test_shapes_that_do_not_fit_are_refused_by_name(name, change):
     args.update(change(args))
     with pytest.raises(ValueError, match=f"^{name} must have shape"):
         ops.linear_maxent_step(**args)
+
+
+def test_a_warm_start_is_given_to_a_discounted_mdp_only():
+    with pytest.raises(ValueError, match=r"^solution is missing"):
+        ops.linear_maxent_step(**dict(arguments(), solution=None))
+    args = finite_arguments()
+    with pytest.raises(ValueError, match=r"^a finite horizon has no warm start"):
+        ops.linear_maxent_step(**dict(args, solution=arguments()["solution"]))
+
+
+def test_a_finite_table_too_large_for_one_thread_is_declined():
+    """From 2¹⁵ entries S·A·K on, the reference step runs (with the parallel kernels)."""
+    rng = np.random.default_rng(0)
+    below = 2**15 // 9  # (states of 3 actions × 3 successors: the largest table below 2¹⁵)
+    for states, takes in ((below, True), (below + 1, False)):
+        mdp = TabularMDP(
+            torch.tensor(rng.integers(states, size=(states, 3, 3))),
+            torch.full((states, 3, 3), 1 / 3, dtype=torch.float64),
+            torch.full((states,), 1 / states, dtype=torch.float64),
+            discount=0.9,
+            horizon=2,
+        )
+        args = dict(
+            finite_arguments(),
+            mdp=mdp,
+            features=torch.tensor(rng.normal(size=(states, F))),
+            expert=torch.full((states,), 2 / states, dtype=torch.float64),
+        )
+        assert (ops.linear_maxent_step(**args) is not None) == takes
 
 
 def test_a_bias_without_its_moments_is_refused():
@@ -93,8 +130,12 @@ def declined(kind: str) -> dict:
         pass
     elif kind == "state-action features":
         args["features"] = args["features"][:, None, :].expand(S, 3, F).contiguous()
-    elif kind == "finite horizon":
-        args["mdp"] = args["mdp"].replace(horizon=5)
+    elif kind == "finite horizon, non-finite reward":
+        args = finite_arguments()
+        args["params"][0][1] = float("inf")
+    elif kind == "finite horizon, float32":
+        args = declined("float32")
+        args.update(mdp=args["mdp"].replace(horizon=5), solution=None)
     elif kind == "float32":
         args = {
             k: (
@@ -121,7 +162,8 @@ def declined(kind: str) -> dict:
         "non-contiguous moment",
         "reference backend",
         "state-action features",
-        "finite horizon",
+        "finite horizon, non-finite reward",
+        "finite horizon, float32",
         "float32",
     ],
 )
@@ -140,8 +182,10 @@ def bound(args: dict) -> dict:
     return {k: v for k, v in args.items() if k not in drop}
 
 
-def test_a_bound_call_takes_the_steps_of_the_one_shot_op():
-    one_shot, steps = arguments(), arguments()
+@pytest.mark.parametrize("horizon", ["discounted", "finite"])
+def test_a_bound_call_takes_the_steps_of_the_one_shot_op(horizon):
+    make = arguments if horizon == "discounted" else finite_arguments
+    one_shot, steps = make(), make()
     call = ops.linear_maxent_call(**bound(steps))
     assert call is not None
     for _ in range(5):

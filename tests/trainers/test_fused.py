@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import to_tabular
-from oracles import discounted_occupancy, random_dense_mdp
+from oracles import discounted_occupancy, finite_visitation_loops, random_dense_mdp
 
 from torch_irl import LinearReward, MaxEntConfig, MaxEntIRL, MLPReward, ops
 from torch_irl.envs import gridworld
@@ -37,18 +37,37 @@ def random_problem(seed: int, *, S: int = 30, F: int = 6, n_terminal: int = 2):
     return mdp, features, ExpertVisitation(state_visitation(mdp, policy), mdp.initial)
 
 
-def gridworld_problem():
+def gridworld_problem(discount: float = 0.9, horizon: int | None = None):
     world = gridworld(
         5,
         slip=0.1,
         cell_rewards=torch.randn(
             5, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(0)
         ),
-        discount=0.9,
+        discount=discount,
+        horizon=horizon,
     )
     mdp = world.mdp
     policy = soft_value_iteration(mdp, world.true_reward).policy
     return mdp, world.features, ExpertVisitation(state_visitation(mdp, policy), mdp.initial)
+
+
+def finite_problem(seed: int, *, S: int = 30, F: int = 6, horizon: int = 15):
+    """``random_problem`` on a finite horizon (γ = 0.95, terminal states, disallowed
+    actions): the visitation of a time-indexed soft-optimal policy."""
+    mdp, features, _ = random_problem(seed, S=S, F=F)
+    mdp = mdp.replace(horizon=horizon)
+    truth = torch.tensor(np.random.default_rng(seed + 100).normal(size=S))
+    policy = soft_value_iteration(mdp, truth).policy
+    return mdp, features, ExpertVisitation(state_visitation(mdp, policy), mdp.initial)
+
+
+PROBLEMS = {
+    "gridworld": gridworld_problem,
+    "random": lambda: random_problem(1),
+    "finite gridworld": lambda: gridworld_problem(discount=1.0, horizon=20),
+    "finite random": lambda: finite_problem(1),
+}
 
 
 class Counter:
@@ -118,9 +137,9 @@ CASES = [
 
 
 @pytest.mark.parametrize("options", CASES)
-@pytest.mark.parametrize("world", ["gridworld", "random"])
+@pytest.mark.parametrize("world", list(PROBLEMS))
 def test_the_compiled_step_is_the_reference_step(world, options, monkeypatch):
-    problem = gridworld_problem() if world == "gridworld" else random_problem(1)
+    problem = PROBLEMS[world]()
     options = dict(options)
     bias = options.pop("bias", False)
     counter = Counter(monkeypatch)
@@ -198,8 +217,64 @@ def test_adams_options_and_the_step_against_numpy(monkeypatch):
     assert last["train/loss"] == pytest.approx(loss, abs=1e-9)
 
 
-def test_a_resumed_run_continues_bit_for_bit(monkeypatch):
-    problem = random_problem(3)
+def numpy_backward_induction(m, r: np.ndarray, H: int) -> tuple[np.ndarray, np.ndarray]:
+    """(V_0, π_t) of H soft backups from V_H = 0 for the (S,) state reward r, vectorised
+    NumPy: V = 0 and π uniform over the allowed actions on terminal states."""
+    live = ~m.terminal
+    v = np.zeros(m.S)
+    pi = np.zeros((H, m.S, m.A))
+    uniform = m.allowed / m.allowed.sum(1, keepdims=True)
+    for t in range(H - 1, -1, -1):
+        q = np.where(m.allowed, r[:, None] + m.gamma * m.P @ v, -np.inf)
+        top = q.max(1)
+        lse = top + np.log(np.exp(q - top[:, None]).sum(1))
+        pi[t] = np.where(live[:, None], np.exp(q - lse[:, None]), uniform)
+        v = np.where(live, lse, 0.0)
+    return v, pi
+
+
+def test_the_finite_horizon_step_against_numpy(monkeypatch):
+    """The last compiled step of a finite-horizon run against its definition in NumPy: H
+    soft backups of the reward before it, the forward pass's visitation (loops), the
+    gradient Φᵀ(D − μ̃)/scale + 2λ₂θ and the dual."""
+    rng = np.random.default_rng(8)
+    m = random_dense_mdp(rng, 20, 3, gamma=0.9, branching=4, n_terminal=2, disallow=0.2)
+    H = 12
+    mdp = to_tabular(m, horizon=H)
+    features = torch.tensor(rng.normal(size=(20, 5)))
+    truth = torch.tensor(rng.normal(size=20))
+    expert = ExpertVisitation(
+        state_visitation(mdp, soft_value_iteration(mdp, truth).policy), mdp.initial
+    )
+    counter = Counter(monkeypatch)
+    fast = trainer((mdp, features, expert), bias=True, max_steps=40, l2=0.01)
+    fast.fit(steps=39)
+    w, b = fast.model.weight.detach().clone(), fast.model.bias.detach().clone()
+    fast.fit()
+    assert counter.taken == 39
+    reward = (features @ w + b).numpy()
+    v, pi = numpy_backward_induction(m, reward, H)
+    d = finite_visitation_loops(m, pi, H)
+    mu = expert.visitation.numpy()
+    last = fast.history[-1]
+    assert last["planner/n_iters"] == H and "planner/adjoint_iters" not in last
+    assert last["irl/visitation_gap_l1"] == pytest.approx(np.abs(mu - d).sum(), abs=1e-10)
+    assert last["irl/visitation_gap_linf"] == pytest.approx(np.abs(mu - d).max(), abs=1e-10)
+    scale = mu.sum()  # (the expected decisions per trajectory)
+    grad_w = features.numpy().T @ (d - mu) / scale + 0.02 * w.numpy()
+    grad_b = (d - mu).sum() / scale + 0.02 * float(b)
+    assert np.allclose(fast.model.weight.grad.numpy(), grad_w, rtol=0, atol=1e-10)
+    assert float(fast.model.bias.grad) == pytest.approx(grad_b, abs=1e-10)
+    objective = reward @ mu - mdp.initial.numpy() @ v
+    assert last["irl/objective"] == pytest.approx(objective, abs=1e-10)
+    loss = -objective / scale + 0.01 * (float((w**2).sum()) + float(b) ** 2)
+    assert last["train/loss"] == pytest.approx(loss, abs=1e-10)
+    assert fast.planner.last_adjoint_iters is None  # (as a call of the planner leaves it)
+
+
+@pytest.mark.parametrize("world", ["random", "finite random"])
+def test_a_resumed_run_continues_bit_for_bit(world, monkeypatch):
+    problem = random_problem(3) if world == "random" else finite_problem(3)
     whole = trainer(problem, max_steps=120)
     whole.fit()
     first = trainer(problem, max_steps=120)
@@ -337,12 +412,16 @@ def test_a_backend_switched_between_steps_is_followed(monkeypatch):
         pytest.param({"dtype": torch.float32}, id="float32"),
         pytest.param({"states": 97}, id="97 states"),
         pytest.param({"amsgrad": True}, id="amsgrad"),
+        pytest.param({"horizon": 10, "gradient": "unrolled"}, id="finite, unrolled"),
+        pytest.param({"horizon": 10, "dtype": torch.float32}, id="finite, float32"),
+        pytest.param({"horizon": 10, "planner": "value_iteration"}, id="finite, classic"),
     ],
 )
 def test_the_reference_runs_outside_the_compiled_steps_setting(change, monkeypatch):
     change = dict(change)
     S = change.pop("states", 30)
-    mdp, features, expert = random_problem(5, S=S)
+    horizon = change.pop("horizon", None)
+    mdp, features, expert = random_problem(5, S=S) if horizon is None else finite_problem(5)
     dtype = change.pop("dtype", torch.float64)
     model = LinearReward(features.shape[-1], dtype=dtype)
     if change.pop("model", None) == "mlp":

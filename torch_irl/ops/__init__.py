@@ -19,7 +19,8 @@ are what the package calls; each asks :func:`use_compiled` once and runs one of 
   compiled call. It has no torch twin: its definition is the loop of
   ``torch_irl.planning.newton.soft_newton``, which runs where this returns None;
 - ``linear_maxent_step``: a whole step of MaxEnt IRL for a linear reward with Adam on such
-  an MDP in one compiled call (``torch_irl.trainers.fused``). Its definition is the
+  an MDP, or on a small finite-horizon one, in one compiled call
+  (``torch_irl.trainers.fused``). Its definition is the
   trainer's step through the planner, autograd and ``torch.optim.Adam``, which runs where
   this returns None. ``linear_maxent_call`` binds it to its tensors for a run of steps
   (the checks and views made once, again when a tensor moves).
@@ -47,6 +48,7 @@ from torch_irl.mdp import PROB_ATOL, TabularMDP
 from torch_irl.ops import compiled, reference
 from torch_irl.ops.compiled import DenseNewton, LinearMaxEntCall, LinearMaxEntStep
 from torch_irl.ops.compiled.layout import fits
+from torch_irl.ops.compiled.runtime import serial
 from torch_irl.ops.reference import q_values, soft_values
 
 __all__ = [
@@ -357,34 +359,41 @@ def linear_maxent_step(
     grads: tuple[torch.Tensor, torch.Tensor | None],
     moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
     expert: torch.Tensor,
-    solution: tuple[torch.Tensor, torch.Tensor],
+    solution: tuple[torch.Tensor, torch.Tensor] | None,
     planner: tuple[float, float, int, int, int],
     objective: tuple[float, float, float, float],
     adam: tuple[float, float, float, float, float, float, float],
 ) -> LinearMaxEntStep | None:
     """One step of MaxEnt IRL (``torch_irl.trainers.maxent``) for the linear state reward
-    r = Φw (+ b) with Adam, in one compiled call: the reward, Newton's method (the loop of
-    :func:`dense_soft_newton`) from the warm start ``solution[0]``, the visitation
-    D = π·u with (I − γ P_π)ᵀ u = p₀ (``mdp.initial``), the gradient of the scaled dual
-    Φᵀ(D − μ̃)/scale with the penalty's, clipping and one step of ``torch.optim.Adam``.
+    r = Φw (+ b) with Adam, in one compiled call: the reward, the soft planner, the
+    visitation D, the gradient of the scaled dual Φᵀ(D − μ̃)/scale with the penalty's,
+    clipping and one step of ``torch.optim.Adam``. The planner is, for a discounted MDP,
+    Newton's method (the loop of :func:`dense_soft_newton`) from the warm start
+    ``solution[0]``, with D = π·u and (I − γ P_π)ᵀ u = p₀ (``mdp.initial``); for a finite
+    horizon H, the H soft backups from V_H = 0 (as :func:`backward_induction`) and the
+    forward recursion from p₀ (as :func:`finite_occupancy`), on one thread.
 
     ``params`` (w, and b or None) and ``moments`` (Adam's exp_avg and exp_avg_sq of w, then
     of b) are updated in place, ``grads`` (tensors shaped as the parameters) receive the
-    clipped gradient, and ``solution`` (two (S,) tensors) the new V and u; ``planner`` is
-    (τ, tol, max_iters, Newton's max steps, patience), ``objective`` (scale, λ₁, λ₂, the
-    clipping norm or 0), ``adam`` (1 − β1, β2, 1 − β2, lr/(1 − β1ᵗ), √(1 − β2ᵗ), eps,
-    weight decay) for the step t being taken.
+    clipped gradient, and ``solution`` (two (S,) tensors; None for a finite horizon) the
+    new V and u; ``planner`` is (τ, tol, max_iters, Newton's max steps, patience; a finite
+    horizon reads τ only), ``objective`` (scale, λ₁, λ₂, the clipping norm or 0), ``adam``
+    (1 − β1, β2, 1 − β2, lr/(1 − β1ᵗ), √(1 − β2ᵗ), eps, weight decay) for the step t being
+    taken.
 
-    Returns None, changing nothing, where the reference step runs instead: where
-    :func:`dense_soft_newton` would not run compiled (a discount of 1, a finite horizon,
-    another dtype than float64, more than :data:`NEWTON_COMPILED_MAX_STATES` states, the
-    rule of :func:`use_compiled`), for (S, A, F) features or a tensor written in place that
-    is not contiguous, and where the step meets what the reference warns or raises about
-    (a non-finite reward, loss, gradient or parameter, a solve that does not converge).
+    Returns None, changing nothing, where the reference step runs instead: another dtype
+    than float64, the rule of :func:`use_compiled`; for a discounted MDP, where
+    :func:`dense_soft_newton` would not run compiled (a discount of 1, more than
+    :data:`NEWTON_COMPILED_MAX_STATES` states); for a finite horizon, a table of
+    ``compiled.runtime.SERIAL_MAX_ENTRIES`` (2¹⁵) entries S·A·K or more, whose kernels run
+    in parallel; for (S, A, F) features or a tensor written in place that is not
+    contiguous; and where the step meets what the reference warns or raises about (a
+    non-finite reward, loss, gradient or parameter, a solve that does not converge).
 
     Raises:
         ValueError: tensors of shapes that do not fit together (the kernel reads them
-            without bounds checks).
+            without bounds checks), or a ``solution`` missing for a discounted MDP or given
+            for a finite horizon.
     """
     if features.ndim != 2:  # ((S, A, F) features: the reference)
         return None
@@ -407,7 +416,7 @@ def linear_maxent_call(
     params: tuple[torch.Tensor, torch.Tensor | None],
     moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
     expert: torch.Tensor,
-    solution: tuple[torch.Tensor, torch.Tensor],
+    solution: tuple[torch.Tensor, torch.Tensor] | None,
     cached: LinearMaxEntCall | None = None,
 ) -> LinearMaxEntCall | None:
     """:func:`linear_maxent_step` bound to its tensors, for a run of steps on them: the
@@ -417,12 +426,12 @@ def linear_maxent_call(
     again where the tensors are still the ones it was built for (``cached.serves``: the
     same MDP, and each tensor, the MDP's included, with its elements where and as they
     were) and the compiled backend is still active; otherwise the tensors are checked and a
-    new call is built.
+    new call is built. A finite horizon's call keeps an (H, S, A) buffer for π_t.
 
     Returns None where :func:`linear_maxent_step` would, for a reason its tensors give.
 
     Raises:
-        ValueError: tensors of shapes that do not fit together.
+        ValueError: as :func:`linear_maxent_step`.
     """
     if features.ndim != 2 or active_backend() != "compiled":
         return None
@@ -433,7 +442,13 @@ def linear_maxent_call(
     named: list[tuple[str, torch.Tensor | None, tuple[int, ...]]]
     named = [("weight", weight, (n_features,)), ("exp_avg", moments[0], (n_features,))]
     named += [("exp_avg_sq", moments[1], (n_features,))]
-    named += [("values", solution[0], (n,)), ("adjoint", solution[1], (n,))]
+    if mdp.horizon is not None:
+        if solution is not None:
+            raise ValueError("a finite horizon has no warm start: solution must be None")
+    elif solution is None:
+        raise ValueError("solution is missing (a discounted MDP's warm start, V and u)")
+    else:
+        named += [("values", solution[0], (n,)), ("adjoint", solution[1], (n,))]
     if bias is not None:
         if moments[2] is None or moments[3] is None:
             raise ValueError("the bias's moments are missing (the reward has a bias)")
@@ -441,11 +456,14 @@ def linear_maxent_call(
         named += [("bias's exp_avg_sq", moments[3], ())]
     written = [t for _, t, _ in named if t is not None]
     _check_shapes([("features", features, (n, n_features)), ("expert", expert, (n,)), *named])
+    planned = (
+        serial(mdp.next_state.numel())
+        if mdp.horizon is not None
+        else mdp.discount < 1 and n <= NEWTON_COMPILED_MAX_STATES
+    )
     if (
-        mdp.horizon is not None
-        or mdp.discount >= 1
+        not planned
         or mdp.dtype != torch.float64
-        or n > NEWTON_COMPILED_MAX_STATES
         or not all(t.is_contiguous() for t in written)  # (written through views)
         or not use_compiled(features, expert, *written, mdp=mdp, autograd=False)
     ):

@@ -655,10 +655,12 @@ class SoftValueIteration(nn.Module):
             return None
         return values, adjoint
 
-    def recorded_in_place(self, adjoint_iters: int) -> None:
+    def recorded_in_place(self, adjoint_iters: int | None) -> None:
         """Make the solve written into :meth:`solution_in_place`'s tensors the last call,
-        whose adjoint solve took ``adjoint_iters`` (``last_adjoint_iters``)."""
-        self._backward = {"adjoint_iters": adjoint_iters}
+        whose adjoint solve took ``adjoint_iters`` (``last_adjoint_iters``); None for a
+        finite horizon's call made outside the module (backward induction, no warm start
+        and no adjoint solve: what a call of the module leaves)."""
+        self._backward = {} if adjoint_iters is None else {"adjoint_iters": adjoint_iters}
 
     def record(self, values: torch.Tensor, info: dict[str, Any]) -> None:
         """Keep a solve begun by :meth:`next_start`: its (S,) ``values`` (with warm starts)

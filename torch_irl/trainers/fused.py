@@ -1,6 +1,6 @@
 """MaxEnt's training step in one compiled call, where it applies: a linear state reward,
-Adam, and a small discounted MDP that the soft planner solves by Newton's method
-(``torch_irl.ops.linear_maxent_step``).
+Adam, and a small discounted MDP that the soft planner solves by Newton's method, or a
+small finite-horizon one (``torch_irl.ops.linear_maxent_step``).
 
 The reference step (``MaxEntIRL``'s closure under ``torch.optim.Adam.step``) goes through
 the planner's autograd Function, autograd and the optimiser: some forty torch calls of a
@@ -166,8 +166,7 @@ def linear_step(trainer: Trainer, scale: float) -> LinearMaxEntStep | None:
         or trainer.features.ndim != 2
         or not isinstance(planner, SoftValueIteration)
         or planner.gradient != "implicit"
-        or mdp.horizon is not None
-        or choose_solver(mdp, planner.solver) != "newton"
+        or (mdp.horizon is None and choose_solver(mdp, planner.solver) != "newton")
     ):
         return None
     params = [model.weight] if model.bias is None else [model.weight, model.bias]
@@ -177,9 +176,11 @@ def linear_step(trainer: Trainer, scale: float) -> LinearMaxEntStep | None:
     if adam is None:
         return None
     states = [trainer.optimizer.state[p] for p in params]
-    solution = planner.solution_in_place()
-    if solution is None:
-        return None
+    solution = None  # (a finite horizon plans by backward induction, from no warm start)
+    if mdp.horizon is None:
+        solution = planner.solution_in_place()
+        if solution is None:
+            return None
     moments = (
         states[0]["exp_avg"],
         states[0]["exp_avg_sq"],
@@ -216,5 +217,5 @@ def linear_step(trainer: Trainer, scale: float) -> LinearMaxEntStep | None:
         # Adam's ``step += 1`` on its float32 count (exact: t + 1 is exact in float64 and
         # rounds to float32 as the float32 sum does), at a third of the in-place add's cost.
         state["step"].fill_(float(state["step"]) + 1)
-    planner.recorded_in_place(adjoint_iters=1)
+    planner.recorded_in_place(adjoint_iters=None if mdp.horizon is not None else 1)
     return taken

@@ -579,11 +579,9 @@ class MaxEntIRL(TrainingLoop[MaxEntResult]):
         try:
             taken = linear_step(self, self._scale)
             if taken is not None:  # (the same step in one compiled call: trainers.fused)
-                info = {
-                    "planner/n_iters": float(taken.n_iters),
-                    "planner/converged": 1.0,
-                    "planner/adjoint_iters": 1.0,
-                }
+                info = {"planner/n_iters": float(taken.n_iters), "planner/converged": 1.0}
+                if self.mdp.horizon is None:  # (a finite horizon has no adjoint solve)
+                    info["planner/adjoint_iters"] = 1.0
                 gaps = taken.gap_l1, taken.gap_linf
                 metrics = _step_metrics(
                     taken.loss, taken.grad_norm, taken.objective, gaps, taken.reward_range, info

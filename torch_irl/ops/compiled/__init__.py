@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from torch_irl.ops.compiled import dense, kernels
-from torch_irl.ops.compiled.layout import Layout, layout_of
+from torch_irl.ops.compiled.layout import Layout, axis, layout_of
 from torch_irl.ops.compiled.runtime import (
     as_numpy,
     available,
@@ -436,11 +436,11 @@ def _bound(
     params: tuple[torch.Tensor, torch.Tensor | None],
     moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
     expert: torch.Tensor,
-    solution: tuple[torch.Tensor, torch.Tensor],
+    solution: tuple[torch.Tensor, torch.Tensor] | None,
 ) -> Tensors:
     """Every tensor the compiled MaxEnt step reads or writes, the MDP's included."""
     table = (mdp.next_state, mdp.prob, mdp.terminal, mdp.allowed, mdp.initial)
-    return (features, *params, *moments, expert, *solution, *table)
+    return (features, *params, *moments, expert, *(solution or (None, None)), *table)
 
 
 def _vector(t: torch.Tensor | None) -> np.ndarray:
@@ -455,7 +455,9 @@ class LinearMaxEntCall:
     """The compiled MaxEnt step bound to its tensors (``torch_irl.ops.linear_maxent_call``
     checks them and builds it): the kernel's views of the MDP, the features, the expert
     visitation, the parameters, Adam's moments and the solution are taken once, so that a
-    run of steps on the same tensors pays per step only for its numbers and gradients.
+    run of steps on the same tensors pays per step only for its numbers and gradients. A
+    discounted MDP's step runs Newton's method from the warm start; a finite horizon's, its
+    H backups and forward recursion, into an (H, S, A) buffer for π_t that the call keeps.
 
     Args:
         mdp: the MDP.
@@ -463,7 +465,8 @@ class LinearMaxEntCall:
         params: (w, and b or None).
         moments: Adam's exp_avg and exp_avg_sq of w, then of b (None without a bias).
         expert: (S,) μ̃.
-        solution: the two (S,) tensors of the warm start, V and u, written in place.
+        solution: the two (S,) tensors of the warm start, V and u, written in place (None
+            for a finite horizon, which needs none).
     """
 
     def __init__(
@@ -473,11 +476,19 @@ class LinearMaxEntCall:
         params: tuple[torch.Tensor, torch.Tensor | None],
         moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
         expert: torch.Tensor,
-        solution: tuple[torch.Tensor, torch.Tensor],
+        solution: tuple[torch.Tensor, torch.Tensor] | None,
     ) -> None:
         weight, bias = params
         m_w, v_w, m_b, v_b = moments
         self._mdp = mdp
+        self._finite = None
+        if mdp.horizon is not None:
+            self._finite = (
+                axis(mdp, mdp.n_actions),
+                axis(mdp, mdp.next_state.shape[-1]),
+                np.empty((mdp.horizon, mdp.n_states, mdp.n_actions)),
+            )
+        warm = (None, None) if solution is None else (solution[0].numpy(), solution[1].numpy())
         self._storage = _storage(_bound(mdp, features, params, moments, expert, solution))
         self._shapes = (weight.shape, None if bias is None else bias.shape)
         self._views = (
@@ -486,8 +497,7 @@ class LinearMaxEntCall:
             mdp.terminal.numpy(),
             mdp.allowed.numpy(),
             float(mdp.discount),
-            solution[0].numpy(),
-            solution[1].numpy(),
+            *warm,
             features.detach().numpy(),  # (any strides: a view, never a stale copy)
             _vector(weight),
             _vector(bias),
@@ -506,7 +516,7 @@ class LinearMaxEntCall:
         params: tuple[torch.Tensor, torch.Tensor | None],
         moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None],
         expert: torch.Tensor,
-        solution: tuple[torch.Tensor, torch.Tensor],
+        solution: tuple[torch.Tensor, torch.Tensor] | None,
     ) -> bool:
         """Whether these are the tensors the call was built for: the same MDP, and each
         tensor, the MDP's included, with its elements where they were when the views were
@@ -554,27 +564,37 @@ class LinearMaxEntCall:
         )
         temperature, tol, max_iters, max_steps, patience = planner
         stats = np.empty(10)
-        dense._linear_maxent_step(
-            nxt,
-            prob,
-            terminal,
-            allowed,
-            gamma,
-            np.array([temperature, tol, _EPS64, max_iters, max_steps, patience], dtype=np.float64),
-            values,
-            adjoint,
-            phi,
-            w,
-            b,
-            mu,
-            p0,
-            np.array(objective, dtype=np.float64),
-            np.array(adam, dtype=np.float64),
-            *moments,
-            _vector(grads[0]),
-            _vector(grads[1]),
-            stats,
-        )
+        # (the reward's, the gradient's and the update's arguments, the same for both)
+        numbers = [np.array(x, dtype=np.float64) for x in (objective, adam)]
+        step = (phi, w, b, mu, p0, *numbers, *moments)
+        step += (_vector(grads[0]), _vector(grads[1]), stats)
+        if self._finite is not None:
+            actions, successors, policy = self._finite
+            dense._linear_maxent_finite_step(
+                actions,
+                successors,
+                nxt,
+                prob,
+                terminal,
+                allowed,
+                gamma,
+                float(temperature),
+                policy,
+                *step,
+            )
+        else:
+            solver = [temperature, tol, _EPS64, max_iters, max_steps, patience]
+            dense._linear_maxent_step(
+                nxt,
+                prob,
+                terminal,
+                allowed,
+                gamma,
+                np.array(solver, dtype=np.float64),
+                values,
+                adjoint,
+                *step,
+            )
         if stats[0] != 1.0:
             return None
         return LinearMaxEntStep(

@@ -1,4 +1,5 @@
-"""Newton's method on a small soft Bellman equation in one compiled call (Numba, one thread).
+"""Small problems in one compiled call on the MDP's own (S, A, K) arrays (Numba, one
+thread): Newton's method on a soft Bellman equation, and a whole MaxEnt step.
 
 A Newton step of ``torch_irl.planning.newton`` is a soft backup, the matrix
 A = I − γ P_π and a solve with it; on a few dozen states each piece is arithmetic of a few
@@ -12,8 +13,18 @@ LAPACK); its factors are those of LAPACK's ``getrf`` (row interchanges of whole 
 unit lower and an upper triangle in one column-major array, 0-based pivots as SciPy
 reports them), so that ``scipy.linalg.lapack.dgetrs`` solves with them.
 
+``_linear_maxent_step`` is a step of ``MaxEntIRL`` for a linear reward with Adam
+(``ops.linear_maxent_step``): the reward, ``_soft_newton`` from the warm start, the
+visitation by one solve with the same factors, the gradient and Adam. A finite horizon's
+step, ``_linear_maxent_finite_step``, plans by its H soft backups and the forward recursion
+instead (``_finite_backups``, ``_finite_visitation``: the arithmetic of
+``kernels._backward_induction`` and ``kernels._finite_occupancy_rows``, keeping only π_t
+and V_0), with the exponentials and logarithms of ``vecmath``. The two share the reward,
+the gradient and the update (``_linear_reward``, ``_finish``, ``_update``).
+
 Kept in its own file: Numba checks a cached kernel against its own source file only, and
-nothing here reads ``kernels.py``'s sparse product. Defined only where Numba is installed.
+nothing here reads ``kernels.py``'s sparse product (``vecmath`` is the exception, as for
+``kernels.py``). Defined only where Numba is installed.
 """
 
 from __future__ import annotations
@@ -24,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from torch_irl.ops.compiled.runtime import numba
+from torch_irl.ops.compiled.vecmath import exp_array, log_array
 
 __all__: list[str] = []  # compiled code, called through torch_irl.ops.compiled
 
@@ -32,6 +44,13 @@ RUNNING, CONVERGED, STALLED, OUT_OF_ITERS, FAILED = 0, 1, 2, 3, 4
 
 if numba is not None:
     _jit = numba.njit(cache=True, nogil=True)
+    #: For the loops over a finite horizon's table and the features: reassociation (the
+    #: sums and maxima vectorise) and contraction, no assumption of finite values (−inf
+    #: marks disallowed actions), and NumPy's error model (no zero-division branch in the
+    #: loops).
+    _fast = numba.njit(
+        cache=True, nogil=True, fastmath={"reassoc", "contract"}, error_model="numpy"
+    )
 
     @_jit
     def _backup(
@@ -310,6 +329,151 @@ if numba is not None:
                 grad[i] += l1 * sign + l2 * (2.0 * p[i])
         return total
 
+    @_fast
+    def _linear_reward(
+        features: Any, weight: Any, bias: Any, allowed: Any, r: Any, reward: Any
+    ) -> tuple[bool, float, float]:  # pragma: no cover - compiled
+        # r = Φw (+ b) for (S, F) features (the product vectorised: reassociated, as the
+        # reference's BLAS product is) and the (S, A) reward, r(s) on allowed actions and
+        # −inf elsewhere; whether every r(s) is finite, and min r, max r.
+        low, high = np.inf, -np.inf
+        for s in range(len(r)):
+            acc = 0.0
+            for f in range(len(weight)):
+                acc += features[s, f] * weight[f]
+            if len(bias):
+                acc += bias[0]
+            if not math.isfinite(acc):
+                return False, low, high
+            r[s] = acc
+            low, high = min(low, acc), max(high, acc)
+            for a in range(reward.shape[1]):
+                reward[s, a] = acc if allowed[s, a] else -np.inf
+        return True, low, high
+
+    @_jit
+    def _finish(
+        features: Any,
+        weight: Any,
+        bias: Any,
+        r: Any,
+        d: Any,
+        v: Any,
+        expert: Any,
+        start: Any,
+        objective: Any,
+        adam: Any,
+        m_w: Any,
+        v_w: Any,
+        m_b: Any,
+        v_b: Any,
+        grad_w: Any,
+        grad_b: Any,
+        stats: Any,
+    ) -> bool:  # pragma: no cover - compiled
+        # The end of a MaxEnt step from the reward r, the visitation D and the values V:
+        # the scaled gradient in r, g = −(μ̃ − D)/scale, the dual r·μ̃ − p₀·V and the gaps,
+        # then _update. Where it writes, stats[0] = 1 and stats[4:9] the objective, loss,
+        # gradient norm and the gaps ‖μ̃ − D‖₁, ‖μ̃ − D‖∞ (stats[9], the reward's range, is
+        # the caller's). Whether it wrote.
+        scale = objective[0]
+        g = np.empty(len(r))
+        matched = 0.0
+        start_value = 0.0
+        gap_l1 = 0.0
+        gap_linf = 0.0
+        for s in range(len(r)):
+            gap = expert[s] - d[s]
+            g[s] = -gap / scale
+            matched += r[s] * expert[s]
+            start_value += start[s] * v[s]
+            gap_l1 += abs(gap)
+            gap_linf = max(gap_linf, abs(gap))
+        dual = matched - start_value
+        done, loss, norm = _update(
+            features,
+            weight,
+            bias,
+            g,
+            -dual / scale,
+            objective,
+            adam,
+            m_w,
+            v_w,
+            m_b,
+            v_b,
+            grad_w,
+            grad_b,
+        )
+        if done:
+            stats[0] = 1.0
+            stats[4], stats[5], stats[6], stats[7], stats[8] = dual, loss, norm, gap_l1, gap_linf
+        return done
+
+    @_jit
+    def _update(
+        features: Any,
+        weight: Any,
+        bias: Any,
+        g: Any,
+        loss: float,
+        objective: Any,
+        adam: Any,
+        m_w: Any,
+        v_w: Any,
+        m_b: Any,
+        v_b: Any,
+        grad_w: Any,
+        grad_b: Any,
+    ) -> tuple[bool, float, float]:
+        # The end of a MaxEnt step from the gradient g in r: Φᵀg (+ Σg for the bias), the
+        # penalty's gradient and value added (to the loss), the norm, clipping and Adam.
+        # Where all of it is finite the gradients, parameters and moments take their new
+        # values; otherwise nothing is written. Returns (written, loss, norm).
+        gw = np.zeros(len(weight))  # (the gradients are written with the parameters)
+        gb = np.empty(len(bias))
+        for s in range(len(g)):  # (by rows of Φ: each sum still runs over s in order)
+            gs = g[s]
+            for f in range(len(weight)):
+                gw[f] += features[s, f] * gs
+        if len(bias):
+            acc = 0.0
+            for s in range(len(g)):
+                acc += g[s]
+            gb[0] = acc
+        loss += _penalised(weight, gw, objective[1], objective[2])
+        loss += _penalised(bias, gb, objective[1], objective[2])
+        norm = 0.0
+        for f in range(len(weight)):
+            norm += gw[f] * gw[f]
+        for i in range(len(bias)):
+            norm += gb[i] * gb[i]
+        norm = math.sqrt(norm)
+        if not (math.isfinite(loss) and math.isfinite(norm)):
+            return False, loss, norm
+        clip = objective[3]
+        if clip > 0.0:
+            coef = min(clip / (norm + 1e-6), 1.0)  # (torch.nn.utils.clip_grad_norm_)
+            for f in range(len(weight)):
+                gw[f] *= coef
+            for i in range(len(bias)):
+                gb[i] *= coef
+        new_w = np.empty((3, len(weight)))
+        new_b = np.empty((3, len(bias)))
+        if not _adam(weight, gw, m_w, v_w, new_w, adam):
+            return False, loss, norm
+        if not _adam(bias, gb, m_b, v_b, new_b, adam):
+            return False, loss, norm
+        grad_w[:] = gw
+        grad_b[:] = gb
+        weight[:] = new_w[0]
+        m_w[:] = new_w[1]
+        v_w[:] = new_w[2]
+        bias[:] = new_b[0]
+        m_b[:] = new_b[1]
+        v_b[:] = new_b[2]
+        return True, loss, norm
+
     @_jit
     def _linear_maxent_step(
         next_state: Any,
@@ -350,21 +514,11 @@ if numba is not None:
         n_states, n_actions, _ = next_state.shape
         stats[0] = 0.0
         r = np.empty(n_states)
-        low, high = np.inf, -np.inf
-        for s in range(n_states):
-            acc = 0.0
-            for f in range(len(weight)):
-                acc += features[s, f] * weight[f]
-            if len(bias):
-                acc += bias[0]
-            if not math.isfinite(acc):
-                return
-            r[s] = acc
-            low, high = min(low, acc), max(high, acc)
         reward = np.empty((n_states, n_actions))
-        for s in range(n_states):
-            for a in range(n_actions):
-                reward[s, a] = r[s] if allowed[s, a] else -np.inf
+        finite, low, high = _linear_reward(features, weight, bias, allowed, r, reward)
+        if not finite:
+            return
+        stats[9] = high - low
         q = np.empty((n_states, n_actions))
         log_pi = np.empty((n_states, n_actions))
         lu = np.empty((n_states, n_states))
@@ -401,70 +555,198 @@ if numba is not None:
         for s in range(n_states):
             u[s] = 0.0 if terminal[s] else start[s]
         _lu_solve_transposed(lu, piv, u)
-        scale = objective[0]
-        g = np.empty(n_states)
-        matched = 0.0
-        start_value = 0.0
-        gap_l1 = 0.0
-        gap_linf = 0.0
+        d = np.zeros(n_states)
         for s in range(n_states):
-            d = 0.0
             if not terminal[s]:
                 for a in range(n_actions):
-                    d += math.exp(log_pi[s, a]) * u[s]
-            gap = expert[s] - d
-            g[s] = -gap / scale
-            matched += r[s] * expert[s]
-            start_value += start[s] * image[s]
-            gap_l1 += abs(gap)
-            gap_linf = max(gap_linf, abs(gap))
-        dual = matched - start_value
-        loss = -dual / scale
-        gw = np.empty(len(weight))  # (the gradients are written with the parameters)
-        gb = np.empty(len(bias))
-        for f in range(len(weight)):
-            acc = 0.0
+                    d[s] += math.exp(log_pi[s, a]) * u[s]
+        if _finish(
+            features,
+            weight,
+            bias,
+            r,
+            d,
+            image,
+            expert,
+            start,
+            objective,
+            adam,
+            m_w,
+            v_w,
+            m_b,
+            v_b,
+            grad_w,
+            grad_b,
+            stats,
+        ):
+            values[:] = image
+            adjoint[:] = u
+
+    @_fast
+    def _finite_backups(
+        actions: Any,
+        successors: Any,
+        next_state: Any,
+        prob: Any,
+        terminal: Any,
+        reward: Any,
+        gamma: float,
+        tau: float,
+        policy: Any,
+    ) -> Any:  # pragma: no cover - compiled
+        # A finite horizon's H = len(policy) soft backups from V_H = 0, as
+        # kernels._backward_induction computes them (the reference's conventions: reward
+        # −inf on disallowed actions; on a terminal state V = 0 and π uniform over the
+        # allowed actions), on one thread over the MDP's own (S, A, K) table, keeping only
+        # π_t (into policy[t]) and V_0 (returned). actions, successors: A and K zeros (a
+        # tuple: the loops unroll; layout.axis).
+        n_states, n_actions, n_succ = len(terminal), len(actions), len(successors)
+        inv_tau = 1.0 / tau
+        v_next = np.zeros(n_states)
+        v = np.empty(n_states)
+        x = np.empty(n_states * n_actions)
+        e = np.empty(n_states * n_actions)
+        scratch = np.empty(n_states * n_actions)
+        best = np.empty(n_states)
+        total = np.empty(n_states)
+        log_total = np.empty(n_states)
+        for t in range(len(policy) - 1, -1, -1):
+            # q = r + γ E[V_{t+1}(s')], then (q − max q)/τ, its exponentials and the
+            # logarithms of their sums, each as one vectorised pass.
             for s in range(n_states):
-                acc += features[s, f] * g[s]
-            gw[f] = acc
-        if len(bias):
-            acc = 0.0
+                j = s * n_actions
+                b = -np.inf
+                for a in range(n_actions):
+                    acc = 0.0
+                    for k in range(n_succ):
+                        acc += prob[s, a, k] * v_next[next_state[s, a, k]]
+                    q = reward[s, a] + gamma * acc
+                    x[j + a] = q
+                    b = max(b, q)
+                best[s] = b
+                for a in range(n_actions):
+                    x[j + a] = (x[j + a] - b) * inv_tau
+            exp_array(x, e, scratch)
             for s in range(n_states):
-                acc += g[s]
-            gb[0] = acc
-        loss += _penalised(weight, gw, objective[1], objective[2])
-        loss += _penalised(bias, gb, objective[1], objective[2])
-        norm = 0.0
-        for f in range(len(weight)):
-            norm += gw[f] * gw[f]
-        for i in range(len(bias)):
-            norm += gb[i] * gb[i]
-        norm = math.sqrt(norm)
-        if not (math.isfinite(loss) and math.isfinite(norm)):
+                acc = 0.0
+                for a in range(n_actions):
+                    acc += e[s * n_actions + a]
+                total[s] = acc
+            log_array(total, log_total, scratch)
+            pi = policy[t]
+            for s in range(n_states):
+                v[s] = best[s] + tau * log_total[s]
+                inv_total = 1.0 / total[s]
+                for a in range(n_actions):
+                    pi[s, a] = e[s * n_actions + a] * inv_total
+            for s in range(n_states):
+                if terminal[s]:
+                    v[s] = 0.0
+                    n_allowed = 0
+                    for a in range(n_actions):
+                        if reward[s, a] > -np.inf:
+                            n_allowed += 1
+                    for a in range(n_actions):
+                        pi[s, a] = 1.0 / n_allowed if reward[s, a] > -np.inf else 0.0
+            v_next, v = v, v_next
+        return v_next
+
+    @_fast
+    def _finite_visitation(
+        actions: Any,
+        successors: Any,
+        next_state: Any,
+        prob: Any,
+        terminal: Any,
+        gamma: float,
+        policy: Any,
+        start: Any,
+        d: Any,
+    ) -> None:  # pragma: no cover - compiled
+        # D(s) = Σ_t Σ_a π_t(a|s) u_t(s) with u_0 = p₀ and u_{t+1} = γ P_πtᵀ u_t (0 on
+        # terminal states): the forward recursion of kernels._finite_occupancy_rows, summed
+        # over actions, added to d.
+        n_states, n_actions, n_succ = len(terminal), len(actions), len(successors)
+        horizon = len(policy)
+        carry = np.zeros(n_states)  # Σ mass · P into each state, before γ
+        pushed = np.empty(n_states)
+        for t in range(horizon):
+            pi = policy[t]
+            pushed[:] = 0.0
+            last = t + 1 == horizon
+            for s in range(n_states):
+                if terminal[s]:
+                    continue
+                u = start[s] + gamma * carry[s] if t == 0 else gamma * carry[s]
+                for a in range(n_actions):
+                    m = pi[s, a] * u
+                    d[s] += m
+                    if not last:
+                        for k in range(n_succ):
+                            pushed[next_state[s, a, k]] += m * prob[s, a, k]
+            carry, pushed = pushed, carry
+
+    @_fast
+    def _linear_maxent_finite_step(
+        actions: Any,
+        successors: Any,
+        next_state: Any,
+        prob: Any,
+        terminal: Any,
+        allowed: Any,
+        gamma: float,
+        tau: float,
+        policy: Any,
+        features: Any,
+        weight: Any,
+        bias: Any,
+        expert: Any,
+        start: Any,
+        objective: Any,
+        adam: Any,
+        m_w: Any,
+        v_w: Any,
+        m_b: Any,
+        v_b: Any,
+        grad_w: Any,
+        grad_b: Any,
+        stats: Any,
+    ) -> None:  # pragma: no cover - compiled
+        # _linear_maxent_step for a finite horizon H = len(policy): the reward, the H soft
+        # backups (_finite_backups, π_t into the (H, S, A) scratch ``policy``), the
+        # visitation D by the forward recursion from p₀ (_finite_visitation), then the
+        # gradient, the penalty, clipping and Adam as there. The arguments and stats are
+        # _linear_maxent_step's (stats[1] = 1, the backups H, Newton steps 0), with τ
+        # given alone and no warm start.
+        n_states, n_actions = len(terminal), len(actions)
+        stats[0] = 0.0
+        r = np.empty(n_states)
+        reward = np.empty((n_states, n_actions))
+        finite, low, high = _linear_reward(features, weight, bias, allowed, r, reward)
+        if not finite:
             return
-        clip = objective[3]
-        if clip > 0.0:
-            coef = min(clip / (norm + 1e-6), 1.0)  # (torch.nn.utils.clip_grad_norm_)
-            for f in range(len(weight)):
-                gw[f] *= coef
-            for i in range(len(bias)):
-                gb[i] *= coef
-        new_w = np.empty((3, len(weight)))
-        new_b = np.empty((3, len(bias)))
-        if not _adam(weight, gw, m_w, v_w, new_w, adam):
-            return
-        if not _adam(bias, gb, m_b, v_b, new_b, adam):
-            return
-        grad_w[:] = gw
-        grad_b[:] = gb
-        weight[:] = new_w[0]
-        m_w[:] = new_w[1]
-        v_w[:] = new_w[2]
-        bias[:] = new_b[0]
-        m_b[:] = new_b[1]
-        v_b[:] = new_b[2]
-        values[:] = image
-        adjoint[:] = u
-        stats[0] = 1.0
-        stats[4], stats[5], stats[6] = dual, loss, norm
-        stats[7], stats[8], stats[9] = gap_l1, gap_linf, high - low
+        stats[1], stats[2], stats[3], stats[9] = 1.0, len(policy), 0.0, high - low
+        v0 = _finite_backups(
+            actions, successors, next_state, prob, terminal, reward, gamma, tau, policy
+        )
+        d = np.zeros(n_states)
+        _finite_visitation(actions, successors, next_state, prob, terminal, gamma, policy, start, d)
+        _finish(
+            features,
+            weight,
+            bias,
+            r,
+            d,
+            v0,
+            expert,
+            start,
+            objective,
+            adam,
+            m_w,
+            v_w,
+            m_b,
+            v_b,
+            grad_w,
+            grad_b,
+            stats,
+        )

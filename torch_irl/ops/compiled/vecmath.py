@@ -7,8 +7,9 @@ of a sweep's time (docs/performance.md). The functions here compute the same val
 arithmetic that LLVM turns into SIMD instructions, over whole buffers:
 
 - :func:`exp_array`: ``out = exp(x)``, Cody-Waite range reduction x = k ln 2 + r with
-  |r| ≤ ln 2 / 2, a Taylor polynomial of e^r (degree 13 in float64, 7 in float32) and the
-  scale 2^k written into the exponent bits;
+  |r| ≤ ln 2 / 2 (k rounded by adding 1.5·2^52, or 1.5·2^23 in float32: the sum holds k
+  in its low bits), a Taylor polynomial of e^r (degree 13 in float64, 7 in float32) and
+  the scale 2^k written into the exponent bits;
 - :func:`log_array`: ``out = log(x)`` for positive normal x, the exponent bits taken out,
   the mantissa m brought into [√2/2, √2] and log m = 2 atanh((m − 1)/(m + 1)) as an odd
   series.
@@ -94,7 +95,9 @@ if numba is not None:
 
     def _exp_impl(f: _Format) -> Any:
         real, integer = f.float_type, f.int_type
-        cut, log2e, half = real(f.exp_cut), real(1.4426950408889634), real(0.5)
+        cut, log2e = real(f.exp_cut), real(1.4426950408889634)
+        shifter = real(1.5 * 2.0**f.mantissa_bits)
+        shifter_bits = integer(np.array(shifter).view(integer))
         ln2_hi, ln2_lo = real(f.ln2_hi), real(f.ln2_lo)
         # 1/j! from the highest degree down, for Horner's rule.
         taylor = tuple(real(1 / math.factorial(j)) for j in range(f.exp_degree, -1, -1))
@@ -104,15 +107,21 @@ if numba is not None:
             bits = scratch.view(integer)
             for i in range(x.shape[0]):
                 xi = max(x[i], cut)
-                k = np.floor(xi * log2e + half)
+                # k = x log₂e rounded to an integer by the addition of 1.5·2^m: k lies in
+                # the low bits of the sum (no float-to-integer conversion, which AVX2 has
+                # no vector instruction for in float64).
+                shifted = xi * log2e + shifter
+                k = shifted - shifter
                 r = (xi - k * ln2_hi) - k * ln2_lo
                 p = taylor[0]
                 for c in taylor[1:]:
                     p = p * r + c
-                # The scale 2^k, or 0 (all bits clear) below the cut.
-                scale = (integer(k) + bias) << shift
-                bits[i] = scale if x[i] >= cut else zero
+                scratch[i] = shifted if x[i] >= cut else real(0)
                 out[i] = p
+            for i in range(x.shape[0]):
+                # The scale 2^k from the sum's bits, or 0 (all bits clear) below the cut.
+                b = bits[i]
+                bits[i] = ((b - shifter_bits + bias) << shift) if b != zero else zero
             for i in range(x.shape[0]):
                 out[i] *= scratch[i]
 
