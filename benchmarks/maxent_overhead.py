@@ -3,8 +3,8 @@
 
 A 5 × 5 gridworld (slip 0.1, a seeded normal reward per cell) with one-hot features, exact
 expert visitation of the optimal soft policy, Adam, a fixed number of steps (tol = 0);
-discounted (γ = 0.9, soft planner, warm starts: the compiled step of
-docs/algorithms/maxent.md#the-compiled-step) and finite horizon (H = 20). Both with the
+discounted (γ = 0.9, soft planner, warm starts) and finite horizon (H = 20), both taking
+the compiled step of docs/algorithms/maxent.md#the-compiled-step. Both with the
 compiled kernels and with the torch reference (`TORCH_IRL_KERNELS=torch`). The steps run
 in `--repeats` chunks; the best chunk's rate and the median are reported (a shared machine's
 noise only ever slows a chunk down). Prints a Markdown table and writes JSON.

@@ -386,9 +386,10 @@ def linear_maxent_step(
     :func:`dense_soft_newton` would not run compiled (a discount of 1, more than
     :data:`NEWTON_COMPILED_MAX_STATES` states); for a finite horizon, a table of
     ``compiled.runtime.SERIAL_MAX_ENTRIES`` (2¹⁵) entries S·A·K or more, whose kernels run
-    in parallel; for (S, A, F) features or a tensor written in place that is not
-    contiguous; and where the step meets what the reference warns or raises about (a
-    non-finite reward, loss, gradient or parameter, a solve that does not converge).
+    on torch's threads (``runtime.set_threads``); for (S, A, F) features or a tensor
+    written in place that is not contiguous; and where the step meets what the reference
+    warns or raises about (a non-finite reward, loss, gradient or parameter, a solve that
+    does not converge).
 
     Raises:
         ValueError: tensors of shapes that do not fit together (the kernel reads them

@@ -394,11 +394,12 @@ def dense_soft_newton(
 @dataclass(frozen=True)
 class LinearMaxEntStep:
     """What ``torch_irl.ops.linear_maxent_step`` (a :class:`LinearMaxEntCall`) reports of a
-    step it took (the parameters, their gradients, Adam's moments and the solution are
-    written in place).
+    step it took (the parameters, their gradients, Adam's moments and, for a discounted
+    MDP, the solution are written in place).
 
     Attributes:
-        n_iters, newton_steps: the solve's backups and Newton steps.
+        n_iters, newton_steps: the solve's backups and Newton steps (a finite horizon: H
+            and 0).
         objective: the dual r·μ̃ − p₀·V at the reward before the step.
         loss: −objective / scale + the penalty.
         grad_norm: the gradient's norm before clipping.

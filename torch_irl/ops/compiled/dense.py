@@ -425,7 +425,7 @@ if numba is not None:
         v_b: Any,
         grad_w: Any,
         grad_b: Any,
-    ) -> tuple[bool, float, float]:
+    ) -> tuple[bool, float, float]:  # pragma: no cover - compiled
         # The end of a MaxEnt step from the gradient g in r: Φᵀg (+ Σg for the bias), the
         # penalty's gradient and value added (to the loss), the norm, clipping and Adam.
         # Where all of it is finite the gradients, parameters and moments take their new
@@ -598,8 +598,8 @@ if numba is not None:
         # kernels._backward_induction computes them (the reference's conventions: reward
         # −inf on disallowed actions; on a terminal state V = 0 and π uniform over the
         # allowed actions), on one thread over the MDP's own (S, A, K) table, keeping only
-        # π_t (into policy[t]) and V_0 (returned). actions, successors: A and K zeros (a
-        # tuple: the loops unroll; layout.axis).
+        # π_t (into policy[t]) and V_0 (returned). actions, successors: A and K zeros as
+        # layout.axis gives them (a tuple for a large table: the loops unroll).
         n_states, n_actions, n_succ = len(terminal), len(actions), len(successors)
         inv_tau = 1.0 / tau
         v_next = np.zeros(n_states)
