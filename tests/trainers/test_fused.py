@@ -202,19 +202,28 @@ def test_adams_options_and_the_step_against_numpy(monkeypatch):
     d = discounted_occupancy(m, pi, mdp.initial.numpy())
     assert np.allclose(fast.planner.warm_values.numpy(), v, rtol=0, atol=1e-9)
     assert np.allclose(fast.planner.warm_adjoint.numpy(), d, rtol=0, atol=1e-9)
+    assert_last_step(fast, expert, (w, b), reward, (v, d), atol=1e-9, objective_atol=1e-8)
+
+
+def assert_last_step(t, expert, params, reward, solution, *, atol, objective_atol):
+    """The last step of a run with ``l2 = 0.01`` against NumPy: from the parameters (w, b)
+    before it, the reward they give and its (V, D), the gaps, the gradient
+    Φᵀ(D − μ̃)/scale + 2λ₂θ (Adam's weight decay is not part of it), the dual and the
+    loss."""
+    (w, b), (v, d) = params, solution
     mu = expert.visitation.numpy()
-    last = fast.history[-1]
-    assert last["irl/visitation_gap_l1"] == pytest.approx(np.abs(mu - d).sum(), abs=1e-9)
-    assert last["irl/visitation_gap_linf"] == pytest.approx(np.abs(mu - d).max(), abs=1e-9)
-    scale = mu.sum()
-    grad_w = features.numpy().T @ (d - mu) / scale + 0.02 * w.numpy()
+    last = t.history[-1]
+    assert last["irl/visitation_gap_l1"] == pytest.approx(np.abs(mu - d).sum(), abs=atol)
+    assert last["irl/visitation_gap_linf"] == pytest.approx(np.abs(mu - d).max(), abs=atol)
+    scale = mu.sum()  # (the expected decisions per trajectory)
+    grad_w = t.features.numpy().T @ (d - mu) / scale + 0.02 * w.numpy()
     grad_b = (d - mu).sum() / scale + 0.02 * float(b)
-    assert np.allclose(fast.model.weight.grad.numpy(), grad_w, rtol=0, atol=1e-9)
-    assert float(fast.model.bias.grad) == pytest.approx(grad_b, abs=1e-9)
-    objective = reward @ mu - mdp.initial.numpy() @ v
-    assert last["irl/objective"] == pytest.approx(objective, abs=1e-8)
+    assert np.allclose(t.model.weight.grad.numpy(), grad_w, rtol=0, atol=atol)
+    assert float(t.model.bias.grad) == pytest.approx(grad_b, abs=atol)
+    objective = reward @ mu - t.mdp.initial.numpy() @ v
+    assert last["irl/objective"] == pytest.approx(objective, abs=objective_atol)
     loss = -objective / scale + 0.01 * (float((w**2).sum()) + float(b) ** 2)
-    assert last["train/loss"] == pytest.approx(loss, abs=1e-9)
+    assert last["train/loss"] == pytest.approx(loss, abs=atol)
 
 
 def numpy_backward_induction(m, r: np.ndarray, H: int) -> tuple[np.ndarray, np.ndarray]:
@@ -255,20 +264,9 @@ def test_the_finite_horizon_step_against_numpy(monkeypatch):
     reward = (features @ w + b).numpy()
     v, pi = numpy_backward_induction(m, reward, H)
     d = finite_visitation_loops(m, pi, H)
-    mu = expert.visitation.numpy()
     last = fast.history[-1]
     assert last["planner/n_iters"] == H and "planner/adjoint_iters" not in last
-    assert last["irl/visitation_gap_l1"] == pytest.approx(np.abs(mu - d).sum(), abs=1e-10)
-    assert last["irl/visitation_gap_linf"] == pytest.approx(np.abs(mu - d).max(), abs=1e-10)
-    scale = mu.sum()  # (the expected decisions per trajectory)
-    grad_w = features.numpy().T @ (d - mu) / scale + 0.02 * w.numpy()
-    grad_b = (d - mu).sum() / scale + 0.02 * float(b)
-    assert np.allclose(fast.model.weight.grad.numpy(), grad_w, rtol=0, atol=1e-10)
-    assert float(fast.model.bias.grad) == pytest.approx(grad_b, abs=1e-10)
-    objective = reward @ mu - mdp.initial.numpy() @ v
-    assert last["irl/objective"] == pytest.approx(objective, abs=1e-10)
-    loss = -objective / scale + 0.01 * (float((w**2).sum()) + float(b) ** 2)
-    assert last["train/loss"] == pytest.approx(loss, abs=1e-10)
+    assert_last_step(fast, expert, (w, b), reward, (v, d), atol=1e-10, objective_atol=1e-10)
     assert fast.planner.last_adjoint_iters is None  # (as a call of the planner leaves it)
 
 
