@@ -8,7 +8,10 @@ of the compiled kernels (`torch_irl.ops.compiled`) and of the plain torch refere
 (`torch_irl.ops.reference`, under `ops.backend("reference")`) is timed (the median of
 --repeats), next to the minimal traffic: an int32 successor index and a probability per
 entry, read once at the bandwidth measured in the same run (the median time of `torch.sum`
-over an array of that many bytes). Prints a Markdown table and writes JSON.
+over an array of that many bytes). A third time is the floor of the forward sweep: the
+sparse product E[V(s')] alone, as a plain parallel Numba loop over the table's rows (int32
+successors, each entry read once, nothing else computed), which shows what the random
+reads cost on the machine at hand. Prints a Markdown table and writes JSON.
 
     python benchmarks/soft_vi_sweep.py --json sweep.json
 """
@@ -18,7 +21,10 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+from typing import Any
 
+import numba
+import numpy as np
 import torch
 from timing import median_seconds
 
@@ -31,6 +37,26 @@ def read_seconds(n_bytes: int, repeats: int) -> float:
     """Time to read n_bytes once (torch.sum over a float32 array of that size)."""
     x = torch.ones(n_bytes // 4, dtype=torch.float32)
     return median_seconds(lambda: x.sum(), repeats)
+
+
+@numba.njit(parallel=True, cache=True)
+def _rows_product(next_state: Any, prob: Any, v: Any, out: Any) -> None:
+    for i in numba.prange(next_state.shape[0]):
+        acc = prob.dtype.type(0.0)
+        for k in range(next_state.shape[1]):
+            acc += prob[i, k] * v[next_state[i, k]]
+        out[i] = acc
+
+
+def gather_floor_seconds(mdp: TabularMDP, repeats: int) -> float:
+    """Time of E[V(s')] alone by rows: a plain Numba loop over the (S·A, K) table."""
+    pairs = mdp.n_states * mdp.n_actions
+    next_state = np.ascontiguousarray(mdp.next_state.reshape(pairs, -1).numpy(), dtype=np.int32)
+    prob = np.ascontiguousarray(mdp.prob.reshape(pairs, -1).numpy())
+    v = np.random.default_rng(1).standard_normal(mdp.n_states).astype(prob.dtype)
+    out = np.empty(pairs, dtype=prob.dtype)
+    _rows_product(next_state, prob, v, out)  # compile, and a first touch of out
+    return median_seconds(lambda: _rows_product(next_state, prob, v, out), repeats)
 
 
 def sweeps(mdp: TabularMDP, repeats: int) -> tuple[float, float]:
@@ -60,10 +86,11 @@ def main() -> None:
         f"{args.threads} threads"
     )
     print(
-        "| MDP | dtype | entries | minimal bytes | read ms | kernel fwd ms (× read) | "
-        "kernel adjoint ms (× read) | torch fwd ms | torch adjoint ms |"
+        "| MDP | dtype | entries | minimal bytes | read ms | product alone ms (× read) | "
+        "kernel fwd ms (× read) | kernel adjoint ms (× read) | torch fwd ms | "
+        "torch adjoint ms |"
     )
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     rows = []
     for dtype in (torch.float32, torch.float64):
         worlds = {
@@ -79,6 +106,7 @@ def main() -> None:
             entries = mdp.next_state.numel()
             n_bytes = entries * (4 + dtype.itemsize)
             read = read_seconds(n_bytes, args.repeats)
+            floor = gather_floor_seconds(mdp, args.repeats)
             fwd, adj = sweeps(mdp, args.repeats)
             with ops.backend("reference"):
                 ref_fwd, ref_adj = sweeps(mdp, max(3, args.repeats // 3))
@@ -89,6 +117,7 @@ def main() -> None:
                 "minimal_bytes": n_bytes,
                 "read_ms": 1e3 * read,
                 "read_gb_per_s": n_bytes / read / 1e9,
+                "product_alone_ms": 1e3 * floor,
                 "kernel_forward_ms": 1e3 * fwd,
                 "kernel_adjoint_ms": 1e3 * adj,
                 "torch_forward_ms": 1e3 * ref_fwd,
@@ -98,6 +127,7 @@ def main() -> None:
             print(
                 f"| {name} | {row['dtype']} | {entries / 1e6:.0f} M | {n_bytes / 1e6:.0f} MB | "
                 f"{row['read_ms']:.1f} ({row['read_gb_per_s']:.0f} GB/s) | "
+                f"{row['product_alone_ms']:.1f} ({floor / read:.1f}×) | "
                 f"{row['kernel_forward_ms']:.1f} ({fwd / read:.1f}×) | "
                 f"{row['kernel_adjoint_ms']:.1f} ({adj / read:.1f}×) | "
                 f"{row['torch_forward_ms']:.0f} | {row['torch_adjoint_ms']:.0f} |",

@@ -96,7 +96,10 @@ if numba is not None:
 
         The kernels unpack their table before a parallel loop and pass the four parts: arrays
         read from a tuple inside the loop are reloaded at every store (the compiler cannot
-        tell that the store does not overwrite them; docs/development.md).
+        tell that the store does not overwrite them; docs/development.md). The product is
+        inlined into the kernel that calls it (a 10⁶-state soft sweep runs 6-30% faster than
+        with the product called as a function), except in ``_expected_next`` and ``_push``
+        (see ``_gather_apart``).
         """
         raise TypeError("_gather is compiled code")  # pragma: no cover
 
@@ -116,7 +119,7 @@ if numba is not None:
 
         return element if isinstance(base, types.Array) else number
 
-    @overload(_gather, jit_options=_gather_options)
+    @overload(_gather, jit_options=_gather_options, inline="always")
     def _gather_overload(
         t0: Any,
         t1: Any,
@@ -208,6 +211,26 @@ if numba is not None:
 
         return csr
 
+    @numba.njit(cache=True, **_gather_options)
+    def _gather_apart(
+        t0: Any,
+        t1: Any,
+        t2: Any,
+        t3: Any,
+        c: Any,
+        lo: Any,
+        hi: Any,
+        x: Any,
+        out: Any,
+        at: Any,
+        base: Any,
+        scale: Any,
+    ) -> None:  # pragma: no cover
+        """``_gather`` as a function of its own, not inlined: for the two kernels that do
+        nothing but the product, straight into their output (inlined there, the blocked
+        product ran 6-10% slower; docs/performance.md)."""
+        _gather(t0, t1, t2, t3, c, lo, hi, x, out, at, base, scale)
+
     @_jit
     def _expected_next(chunk: Any, forward: Any, v: Any, out: Any) -> None:  # pragma: no cover
         # out (S·A,): E[v(s') | s, a], chunks of states.
@@ -215,7 +238,7 @@ if numba is not None:
         t0, t1, t2, t3 = forward
         for c in prange((v.shape[0] + chunk - 1) // chunk):
             lo, hi = c * n_actions * chunk, min(v.shape[0], (c + 1) * chunk) * n_actions
-            _gather(t0, t1, t2, t3, c, lo, hi, v, out, lo, 0, 1)
+            _gather_apart(t0, t1, t2, t3, c, lo, hi, v, out, lo, 0, 1)
 
     @_jit
     def _push(chunk: Any, incoming: Any, mass: Any, out: Any) -> None:  # pragma: no cover
@@ -223,7 +246,7 @@ if numba is not None:
         t0, t1, t2, t3 = incoming
         for c in prange((n + chunk - 1) // chunk):
             lo, hi = c * chunk, min(n, (c + 1) * chunk)
-            _gather(t0, t1, t2, t3, c, lo, hi, mass, out, lo, 0, 1)
+            _gather_apart(t0, t1, t2, t3, c, lo, hi, mass, out, lo, 0, 1)
 
     @_jit
     def _soft_sweep(
