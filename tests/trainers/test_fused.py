@@ -6,6 +6,7 @@ clipping and Adam's options; exact resumption; and the settings where the refere
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from oracles import discounted_occupancy, finite_visitation_loops, random_dense_
 
 from torch_irl import LinearReward, MaxEntConfig, MaxEntIRL, MLPReward, ops
 from torch_irl.envs import gridworld
-from torch_irl.ops.compiled import LinearMaxEntCall
+from torch_irl.ops.compiled import LinearMaxEntCall, dense
 from torch_irl.planning import soft_value_iteration, state_visitation
 from torch_irl.trainers import fused, maxent
 from torch_irl.trainers.maxent import ExpertVisitation, TrainingDiverged
@@ -242,14 +243,31 @@ def numpy_backward_induction(m, r: np.ndarray, H: int) -> tuple[np.ndarray, np.n
     return v, pi
 
 
-def test_the_finite_horizon_step_against_numpy(monkeypatch):
+def shared_successors(m):
+    """``m`` with each state's successors drawn once for all its actions (each action its
+    own probabilities over them), as a grid world's are: the compiled step's other loops."""
+    rng = np.random.default_rng(9)
+    P = np.zeros_like(m.P)
+    for s in range(m.S):
+        succ = rng.choice(m.S, size=4, replace=False)
+        w = rng.random((m.A, 4)) + 0.05
+        P[s][:, succ] = w / w.sum(1, keepdims=True)
+    return dataclasses.replace(m, P=P)
+
+
+@pytest.mark.parametrize("successors", ["per action", "shared by the actions"])
+def test_the_finite_horizon_step_against_numpy(successors, monkeypatch):
     """The last compiled step of a finite-horizon run against its definition in NumPy: H
     soft backups of the reward before it, the forward pass's visitation (loops), the
-    gradient Φᵀ(D − μ̃)/scale + 2λ₂θ and the dual."""
+    gradient Φᵀ(D − μ̃)/scale + 2λ₂θ and the dual; on a table whose actions have their own
+    successors and on one whose actions share each state's."""
     rng = np.random.default_rng(8)
     m = random_dense_mdp(rng, 20, 3, gamma=0.9, branching=4, n_terminal=2, disallow=0.2)
+    if successors == "shared by the actions":
+        m = shared_successors(m)
     H = 12
     mdp = to_tabular(m, horizon=H)
+    assert dense._shared(mdp.next_state.numpy()) is (successors == "shared by the actions")
     features = torch.tensor(rng.normal(size=(20, 5)))
     truth = torch.tensor(rng.normal(size=20))
     expert = ExpertVisitation(

@@ -19,8 +19,9 @@ visitation by one solve with the same factors, the gradient and Adam. A finite h
 step, ``_linear_maxent_finite_step``, plans by its H soft backups and the forward recursion
 instead (``_finite_backups``, ``_finite_visitation``: the arithmetic of
 ``kernels._backward_induction`` and ``kernels._finite_occupancy_rows``, keeping only π_t
-and V_0), with the exponentials and logarithms of ``vecmath``. The two share the reward,
-the gradient and the update (``_linear_reward``, ``_finish``, ``_update``).
+and V_0; on an (S, K) view of the successors where the actions of each state share them,
+``_shared``), with the exponentials and logarithms of ``vecmath``. The two share the
+reward, the gradient and the update (``_linear_reward``, ``_finish``, ``_update``).
 
 Kept in its own file: Numba checks a cached kernel against its own source file only, and
 nothing here reads ``kernels.py``'s sparse product (``vecmath`` is the exception, as for
@@ -599,9 +600,12 @@ if numba is not None:
         # −inf on disallowed actions; on a terminal state V = 0 and π uniform over the
         # allowed actions), on one thread over the MDP's own (S, A, K) table, keeping only
         # π_t (into policy[t]) and V_0 (returned). actions, successors: A and K zeros as
-        # layout.axis gives them (a tuple for a large table: the loops unroll).
+        # layout.axis gives them (a tuple for a large table: the loops unroll). An (S, K)
+        # next_state: the successors that every action of a state shares (_shared), each
+        # one's value read once per state instead of once per action.
         n_states, n_actions, n_succ = len(terminal), len(actions), len(successors)
         inv_tau = 1.0 / tau
+        near = np.empty(n_succ)
         v_next = np.zeros(n_states)
         v = np.empty(n_states)
         x = np.empty(n_states * n_actions)
@@ -616,10 +620,16 @@ if numba is not None:
             for s in range(n_states):
                 j = s * n_actions
                 b = -np.inf
+                if next_state.ndim == 2:  # (a branch chosen when Numba compiles)
+                    for k in range(n_succ):
+                        near[k] = v_next[next_state[s, k]]
                 for a in range(n_actions):
                     acc = 0.0
                     for k in range(n_succ):
-                        acc += prob[s, a, k] * v_next[next_state[s, a, k]]
+                        if next_state.ndim == 2:
+                            acc += prob[s, a, k] * near[k]
+                        else:
+                            acc += prob[s, a, k] * v_next[next_state[s, a, k]]
                     q = reward[s, a] + gamma * acc
                     x[j + a] = q
                     b = max(b, q)
@@ -665,7 +675,9 @@ if numba is not None:
     ) -> None:  # pragma: no cover - compiled
         # D(s) = Σ_t Σ_a π_t(a|s) u_t(s) with u_0 = p₀ and u_{t+1} = γ P_πtᵀ u_t (0 on
         # terminal states): the forward recursion of kernels._finite_occupancy_rows, summed
-        # over actions, added to d.
+        # over actions, added to d. With an (S, K) next_state (as in _finite_backups) each
+        # successor's mass from all actions is summed first and added once: K stores a
+        # state instead of A·K, and no chain of A stores into one address.
         n_states, n_actions, n_succ = len(terminal), len(actions), len(successors)
         horizon = len(policy)
         carry = np.zeros(n_states)  # Σ mass · P into each state, before γ
@@ -681,10 +693,54 @@ if numba is not None:
                 for a in range(n_actions):
                     m = pi[s, a] * u
                     d[s] += m
-                    if not last:
+                    if next_state.ndim == 3 and not last:
                         for k in range(n_succ):
                             pushed[next_state[s, a, k]] += m * prob[s, a, k]
+                if next_state.ndim == 2 and not last:
+                    for k in range(n_succ):
+                        acc = 0.0
+                        for a in range(n_actions):
+                            acc += pi[s, a] * u * prob[s, a, k]
+                        pushed[next_state[s, k]] += acc
             carry, pushed = pushed, carry
+
+    @_jit
+    def _shared(next_state: Any) -> bool:  # pragma: no cover - compiled
+        # Whether every action of every state lists the same successors in the same order
+        # (a grid world's canonical table: the neighbours of the state, whichever move is
+        # intended). (A state's mismatches counted without a branch: 13 µs for a 32 × 32
+        # grid's 25,600 entries, 30 µs with a return at the first mismatch.)
+        for s in range(next_state.shape[0]):
+            row = next_state[s]
+            mismatches = 0
+            for a in range(1, row.shape[0]):
+                for k in range(row.shape[1]):
+                    mismatches += row[a, k] != row[0, k]
+            if mismatches:
+                return False
+        return True
+
+    @_fast
+    def _finite_plan(
+        actions: Any,
+        successors: Any,
+        next_state: Any,
+        prob: Any,
+        terminal: Any,
+        reward: Any,
+        gamma: float,
+        tau: float,
+        policy: Any,
+        start: Any,
+        d: Any,
+    ) -> Any:  # pragma: no cover - compiled
+        # The H backups (π_t into policy, V_0 returned) and the visitation from p₀ into d,
+        # on an (S, A, K) next_state or the (S, K) one of successors shared by the actions.
+        v0 = _finite_backups(
+            actions, successors, next_state, prob, terminal, reward, gamma, tau, policy
+        )
+        _finite_visitation(actions, successors, next_state, prob, terminal, gamma, policy, start, d)
+        return v0
 
     @_fast
     def _linear_maxent_finite_step(
@@ -726,11 +782,12 @@ if numba is not None:
         if not finite:
             return
         stats[1], stats[2], stats[3], stats[9] = 1.0, len(policy), 0.0, high - low
-        v0 = _finite_backups(
-            actions, successors, next_state, prob, terminal, reward, gamma, tau, policy
-        )
         d = np.zeros(n_states)
-        _finite_visitation(actions, successors, next_state, prob, terminal, gamma, policy, start, d)
+        plan = (prob, terminal, reward, gamma, tau, policy, start, d)
+        if _shared(next_state):  # (checked at every call, as the table is read at every call)
+            v0 = _finite_plan(actions, successors, next_state[:, 0, :], *plan)
+        else:
+            v0 = _finite_plan(actions, successors, next_state, *plan)
         _finish(
             features,
             weight,
