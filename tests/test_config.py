@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
 import typing
 from pathlib import Path
 
@@ -123,15 +121,6 @@ def test_overrides_go_through_the_same_checks(tmp_path):
         load_config(path, ["trainer.lr.x=1"])
 
 
-def _cli(args, cwd):
-    return subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-    )
-
-
 @pytest.mark.parametrize(
     "text, args, match",
     [
@@ -151,14 +140,21 @@ def _cli(args, cwd):
         (BASE + "device: cuda\n", [], "CUDA is not available"),
     ],
 )
-def test_cli_config_errors_exit_2_without_traceback_or_output(tmp_path, text, args, match):
+def test_cli_config_errors_exit_2_without_traceback_or_output(
+    tmp_path, text, args, match, capsys, monkeypatch
+):
+    """``train.py``'s main, in this process (the script around it, run as a subprocess,
+    exits with its status: tests/test_yaml_bounds.py)."""
     import re
 
+    monkeypatch.chdir(tmp_path)  # (where a default runs/ would be made)
     path = _write(tmp_path, text)
-    out = _cli([str(path), "--run-dir", str(tmp_path / "run"), *args], tmp_path)
-    assert out.returncode == 2, out.stderr
-    assert "Traceback" not in out.stderr and re.search(match, out.stderr), out.stderr
-    assert out.stderr.startswith(f"error: {path}") or "--set" in out.stderr
+    status = train_main([str(path), "--run-dir", str(tmp_path / "run"), *args])
+    out = capsys.readouterr()
+    assert status == 2, out.err
+    assert out.out == "" and out.err.count("\n") == 1, out.err  # (one line, no traceback)
+    assert re.search(match, out.err), out.err
+    assert out.err.startswith(f"error: {path}") or "--set" in out.err
     assert not (tmp_path / "run").exists() and not (tmp_path / "runs").exists()
 
 
