@@ -8,10 +8,11 @@ of the compiled kernels (`torch_irl.ops.compiled`) and of the plain torch refere
 (`torch_irl.ops.reference`, under `ops.backend("reference")`) is timed (the median of
 --repeats), next to the minimal traffic: an int32 successor index and a probability per
 entry, read once at the bandwidth measured in the same run (the median time of `torch.sum`
-over an array of that many bytes). A third time is the floor of the forward sweep: the
-sparse product E[V(s')] alone, as a plain parallel Numba loop over the table's rows (int32
-successors, each entry read once, nothing else computed), which shows what the random
-reads cost on the machine at hand. Prints a Markdown table and writes JSON.
+over an array of that many bytes). A third time is the sparse product E[V(s')] alone, as
+a plain parallel Numba loop over the table's rows (int32 successors, each entry read once,
+nothing else computed): what the reads of a forward sweep cost by rows on the machine at
+hand (the kernels' blocked layout of the random table may read faster or slower). Prints a
+Markdown table and writes JSON.
 
     python benchmarks/soft_vi_sweep.py --json sweep.json
 """
@@ -80,6 +81,7 @@ def main() -> None:
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))  # (the product)
     side = round(args.states**0.5)
     print(
         f"torch {torch.__version__}, {platform.processor() or platform.machine()}, "

@@ -17,6 +17,7 @@ from oracles import discounted_occupancy, finite_visitation_loops, random_dense_
 from torch_irl import LinearReward, MaxEntConfig, MaxEntIRL, MLPReward, ops
 from torch_irl.envs import gridworld
 from torch_irl.ops.compiled import LinearMaxEntCall, dense
+from torch_irl.ops.compiled.layout import axis
 from torch_irl.planning import soft_value_iteration, state_visitation
 from torch_irl.trainers import fused, maxent
 from torch_irl.trainers.maxent import ExpertVisitation, TrainingDiverged
@@ -255,19 +256,23 @@ def shared_successors(m):
     return dataclasses.replace(m, P=P)
 
 
-@pytest.mark.parametrize("successors", ["per action", "shared by the actions"])
-def test_the_finite_horizon_step_against_numpy(successors, monkeypatch):
+@pytest.mark.parametrize(
+    "successors, H",
+    [("per action", 12), ("shared by the actions", 12), ("shared by the actions", 300)],
+)
+def test_the_finite_horizon_step_against_numpy(successors, H, monkeypatch):
     """The last compiled step of a finite-horizon run against its definition in NumPy: H
     soft backups of the reward before it, the forward pass's visitation (loops), the
     gradient Φᵀ(D − μ̃)/scale + 2λ₂θ and the dual; on a table whose actions have their own
-    successors and on one whose actions share each state's."""
+    successors and on one whose actions share each state's, with loops over K and A read
+    at run time and (H = 300: 72,000 entries in all) compiled for them."""
     rng = np.random.default_rng(8)
     m = random_dense_mdp(rng, 20, 3, gamma=0.9, branching=4, n_terminal=2, disallow=0.2)
     if successors == "shared by the actions":
         m = shared_successors(m)
-    H = 12
     mdp = to_tabular(m, horizon=H)
     assert dense._shared(mdp.next_state.numpy()) is (successors == "shared by the actions")
+    assert isinstance(axis(mdp, mdp.n_actions), tuple) is (H == 300)
     features = torch.tensor(rng.normal(size=(20, 5)))
     truth = torch.tensor(rng.normal(size=20))
     expert = ExpertVisitation(

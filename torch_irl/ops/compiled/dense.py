@@ -17,10 +17,10 @@ reports them), so that ``scipy.linalg.lapack.dgetrs`` solves with them.
 (``ops.linear_maxent_step``): the reward, ``_soft_newton`` from the warm start, the
 visitation by one solve with the same factors, the gradient and Adam. A finite horizon's
 step, ``_linear_maxent_finite_step``, plans by its H soft backups and the forward recursion
-instead (``_finite_backups``, ``_finite_visitation``: the arithmetic of
-``kernels._backward_induction`` and ``kernels._finite_occupancy_rows``, keeping only π_t
-and V_0; on an (S, K) view of the successors where the actions of each state share them,
-``_shared``), with the exponentials and logarithms of ``vecmath``. The two share the
+instead (``_finite_plan``: ``_finite_backups`` and ``_finite_visitation``, the arithmetic
+of ``kernels._backward_induction`` and ``kernels._finite_occupancy_rows``, keeping only
+π_t and V_0; on an (S, K) view of the successors where the actions of each state share
+them, ``_shared``), with the exponentials and logarithms of ``vecmath``. The two share the
 reward, the gradient and the update (``_linear_reward``, ``_finish``, ``_update``).
 
 Kept in its own file: Numba checks a cached kernel against its own source file only, and
@@ -768,12 +768,12 @@ if numba is not None:
         grad_b: Any,
         stats: Any,
     ) -> None:  # pragma: no cover - compiled
-        # _linear_maxent_step for a finite horizon H = len(policy): the reward, the H soft
-        # backups (_finite_backups, π_t into the (H, S, A) scratch ``policy``), the
-        # visitation D by the forward recursion from p₀ (_finite_visitation), then the
-        # gradient, the penalty, clipping and Adam as there. The arguments and stats are
-        # _linear_maxent_step's (stats[1] = 1, the backups H, Newton steps 0), with τ
-        # given alone and no warm start.
+        # _linear_maxent_step for a finite horizon H = len(policy): the reward, then
+        # _finite_plan (the H soft backups, π_t into the (H, S, A) scratch ``policy``, and
+        # the visitation D by the forward recursion from p₀; on the (S, K) successors where
+        # _shared), then the gradient, the penalty, clipping and Adam as there. The
+        # arguments and stats are _linear_maxent_step's (stats[1] = 1, the backups H,
+        # Newton steps 0), with τ given alone and no warm start.
         n_states, n_actions = len(terminal), len(actions)
         stats[0] = 0.0
         r = np.empty(n_states)

@@ -97,7 +97,7 @@ if numba is not None:
         The kernels unpack their table before a parallel loop and pass the four parts: arrays
         read from a tuple inside the loop are reloaded at every store (the compiler cannot
         tell that the store does not overwrite them; docs/development.md). The product is
-        inlined into the kernel that calls it (a 10⁶-state soft sweep runs 6-30% faster than
+        inlined into the kernel that calls it (a 10⁶-state soft sweep runs 2-30% faster than
         with the product called as a function), except in ``_expected_next`` and ``_push``
         (see ``_gather_apart``).
         """
