@@ -390,6 +390,39 @@ def test_pictures():
         render_world(random_mdp(4, 2, 2))
 
 
+def test_each_state_gets_an_arrow_in_its_own_cell_pointing_its_way():
+    # Black ink on white (no values): in each cell the ink is the arrow of the state's most
+    # likely action, the head (0.2 wide) on the side it points to and the shaft (0.05) on
+    # the other, or a dot for "stay". The cells are found from the axes' frame.
+    world = gridworld(5)
+    n, names = world.mdp.n_states, world.action_names
+    choice = torch.arange(n) % len(names)
+    policy = torch.nn.functional.one_hot(choice, len(names)).double()
+    policy[:, 0] += 0.01  # a most likely action, not a tie
+    policy[torch.arange(n), choice] += 0.5
+    ink = render_world(world, policy=policy).astype(float).mean(-1) < 100
+    frame_cols = np.flatnonzero(ink.mean(0) > 0.5)
+    frame_rows = np.flatnonzero(ink.mean(1) > 0.5)
+    x0, x1, y0, y1 = frame_cols[0], frame_cols[-1], frame_rows[0], frame_rows[-1]
+    cell_w, cell_h = (x1 - x0) / 5, (y1 - y0) / 5
+    for s, (r, c) in enumerate(world.coords.tolist()):
+        cx, cy = x0 + (c + 0.5) * cell_w, y0 + (r + 0.5) * cell_h
+        xs = np.arange(int(cx - 0.35 * cell_w), int(cx + 0.35 * cell_w) + 1)
+        ys = np.arange(int(cy - 0.35 * cell_h), int(cy + 0.35 * cell_h) + 1)
+        yy, xx = np.nonzero(ink[np.ix_(ys, xs)])
+        dx, dy = (xs[xx] - cx) / cell_w, (ys[yy] - cy) / cell_h  # in cells; y down the rows
+        assert len(dx) > 0, f"state {s}: nothing drawn"
+        name = names[int(choice[s])]
+        if name == "stay":
+            assert max(np.abs(dx).max(), np.abs(dy).max()) < 0.1, f"state {s}: not a dot"
+            continue
+        dr, dc = {"north": (-1, 0), "south": (1, 0), "east": (0, 1), "west": (0, -1)}[name]
+        along, across = dx * dc + dy * dr, np.abs(dx * dr + dy * dc)
+        assert -0.3 < along.min() < -0.2 and 0.1 < along.max() < 0.2, f"state {s}: {name}"
+        head, tail = across[along > 0.02].max(), across[along < -0.1].max()
+        assert head > 0.055 and tail < 0.04, f"state {s}: {name} (head {head}, tail {tail})"
+
+
 def test_random_mdp_in_float32_is_valid_at_scale():
     # float32 uniforms can be exactly 0; one-hot features would need S² memory.
     world = random_mdp(200_000, 5, 5, features="gaussian", dtype=torch.float32)

@@ -131,36 +131,53 @@ def render_world(
     objects = world.info.get("objects")
     if isinstance(objects, torch.Tensor):  # objectworld: outer colour ring, inner colour dot
         palette = ("red", "blue", "orange", "magenta", "cyan", "lime")
-        for row, col, outer, inner in objects.tolist():
-            ax.plot(col, row, "o", markersize=11, color=palette[outer % len(palette)])
-            ax.plot(
-                col,
-                row,
-                "o",
-                markersize=5,
-                color=palette[inner % len(palette)],
-                markeredgecolor="white",
-            )
+        rows, cols, outer, inner = objects.to(torch.int64).T.tolist()
+        # (zorder 2, a line's: drawn over the policy's arrows)
+        ax.scatter(cols, rows, s=11**2, c=[palette[o % len(palette)] for o in outer], zorder=2)
+        ax.scatter(
+            cols,
+            rows,
+            s=5**2,
+            c=[palette[i % len(palette)] for i in inner],
+            edgecolors="white",
+            linewidths=1.0,
+            zorder=2,
+        )
     if policy is not None:
+        # All arrows as one quiver and all dots as one line of markers: one artist each,
+        # not one per state (a patch each took about 1 ms to draw: 1 s for a 32 × 32 map).
         actions = _actions(world, policy)
         ink = "white" if values is not None else "black"  # visible on the heatmap or on white
+        arrows, dots = [], []
         for s in show.tolist():
             name = world.action_names[int(actions[s])] if world.action_names else ""
             r, c = int(coords[s, 0]), int(coords[s, 1])
             if name in _DELTA:
-                dr, dc = _DELTA[name]
-                ax.arrow(
-                    c - 0.25 * dc,
-                    r - 0.25 * dr,
-                    0.4 * dc,
-                    0.4 * dr,
-                    head_width=0.2,
-                    head_length=0.15,
-                    length_includes_head=True,
-                    color=ink,
-                )
+                arrows.append((r, c, *_DELTA[name]))
             else:
-                ax.plot(c, r, "o", color=ink, markersize=3)
+                dots.append((r, c))
+        if arrows:
+            # From 0.25 behind the cell's centre, 0.4 long (head 0.15 long, 0.2 wide), in
+            # data units, so that the arrows follow the inverted row axis.
+            r, c, dr, dc = np.array(arrows, dtype=np.float64).T
+            ax.quiver(
+                c - 0.25 * dc,
+                r - 0.25 * dr,
+                0.4 * dc,
+                0.4 * dr,
+                angles="xy",
+                scale_units="xy",
+                scale=1.0,
+                units="xy",
+                width=0.05,
+                headwidth=4.0,
+                headlength=3.0,
+                headaxislength=3.0,
+                color=ink,
+            )
+        if dots:
+            r, c = np.array(dots, dtype=np.float64).T
+            ax.plot(c, r, "o", color=ink, markersize=3, linestyle="none")
     if trajectories is not None:
         for i in range(min(trajectories.n_trajectories, 20)):
             path = trajectories.states[i, : int(trajectories.lengths[i]) + 1]
