@@ -268,6 +268,36 @@ def test_value_iteration_meets_tol_relative_to_the_values_at_high_discount():
     assert relative < 2e-3
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_value_iteration_near_a_discount_of_1_finishes_by_policy_iteration(seed):
+    # γ = 0.9999: the sweeps alone would need some 300,000 to meet the rule; the optimal
+    # values by enumeration of every deterministic policy (each a linear solve).
+    m = random_dense_mdp(np.random.default_rng(seed), S=6, A=2, gamma=0.9999)
+    best = brute_force_optimal_values(m)
+    res = value_iteration(to_tabular(m), torch.tensor(m.r))
+    assert res.converged and res.n_iters < 10_000
+    np.testing.assert_allclose(as_numpy(res.values), best, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(evaluate(m, as_numpy(res.policy)), best, rtol=1e-9, atol=0)
+
+
+def test_sweeps_that_run_out_of_max_iters_say_so():
+    m = random_dense_mdp(np.random.default_rng(0), S=6, A=2, gamma=0.99)
+    mdp, r = to_tabular(m), torch.tensor(m.r)
+    with pytest.warns(RuntimeWarning, match=r"value iteration: max_iters = 100 reached short"):
+        vi = value_iteration(mdp, r, max_iters=100)
+    assert not vi.converged and vi.n_iters == 100
+    policy = torch.tensor(np.eye(2)[np.zeros(6, dtype=int)])
+    with pytest.warns(RuntimeWarning, match=r"policy evaluation: max_iters = 100 reached"):
+        ev = policy_evaluation(mdp, r, policy, method="iterative", max_iters=100)
+    assert not ev.converged
+    from torch_irl import soft_value_iteration
+
+    for gradient in ("implicit", "unrolled"):
+        with pytest.warns(RuntimeWarning, match=r"soft value iteration: max_iters = 5 reached"):
+            soft = soft_value_iteration(mdp, r, max_iters=5, solver="sweeps", gradient=gradient)
+        assert not soft.converged
+
+
 def test_shortest_path_iterations_estimate_their_rate():
     from torch_irl import policy_evaluation, value_iteration
     from torch_irl.envs import drone_world

@@ -144,7 +144,8 @@ def test_returned_values_meet_the_stopping_rule_on_a_plain_backup(discount):
         assert res.converged
         assert discount / (1 - discount) * step <= tol * max(1.0, np.abs(v).max())
     # Too few backups: converged is False, and the rule is indeed not met.
-    res = soft_value_iteration(mdp, torch.tensor(m.r), tol=1e-12, max_iters=2, solver="newton")
+    with pytest.warns(RuntimeWarning, match=r"max_iters = 2 reached .*\(raise max_iters\)$"):
+        res = soft_value_iteration(mdp, torch.tensor(m.r), tol=1e-12, max_iters=2, solver="newton")
     v = as_numpy(res.values)
     step = np.abs(soft_backup(m, m.r, v, 1.0) - v).max()
     assert not res.converged and res.n_iters == 2
@@ -201,8 +202,11 @@ def test_a_shortest_path_that_cannot_terminate_falls_back_to_the_sweeps():
         terminal=torch.tensor([False, False, True]),
     )
     reward = torch.full((3, 2), -1.0, dtype=torch.float64)
-    with pytest.warns(RuntimeWarning, match="Newton's method gave up"):
+    with pytest.warns(RuntimeWarning) as caught:
         res = soft_value_iteration(mdp, reward, solver="newton", max_iters=300)
+    said = [str(w.message) for w in caught]
+    assert any("Newton's method gave up" in m for m in said)
+    assert any("max_iters = 300 reached short of tol" in m for m in said)  # the sweeps too
     assert not res.converged and res.n_iters == 300 + 1
 
 

@@ -177,6 +177,16 @@ class Stopping:
             stacklevel=stacklevel,
         )
 
+    def warn_out_of_iters(self, max_iters: int, hint: str, *, stacklevel: int = 4) -> None:
+        """The warning of an iteration that ran ``max_iters`` steps short of the rule (its
+        result says ``converged`` False); ``hint`` says what would meet it."""
+        warnings.warn(
+            f"{self.what}: max_iters = {max_iters} reached short of tol = {self.tol:g} at "
+            f"γ = {self.discount:g}; the result is not converged ({hint})",
+            RuntimeWarning,
+            stacklevel=stacklevel,
+        )
+
     def _rate(self) -> float | None:
         """ρ: the discount, or for γ = 1 the estimate from the last steps (None if unknown
         or not contracting)."""

@@ -49,6 +49,14 @@ def _result(
     )
 
 
+#: ``value_iteration`` tries policy iteration from its greedy policy (:func:`_checked_greedy`)
+#: after this many sweeps, and again each time the sweeps have doubled, on an MDP of at
+#: most ``EXACT_MAX_STATES`` (2048) states with γ < 1, ...
+CHECK_FIRST_SWEEP = 256
+#: ... for at most this many rounds (dense solves) each time.
+CHECK_ROUNDS = 4
+
+
 @torch.no_grad()
 def value_iteration(
     mdp: TabularMDP,
@@ -63,6 +71,15 @@ def value_iteration(
     Discounted and shortest-path problems iterate V ← max_a Q(V) from ``values`` (default 0)
     until max|ΔV| ≤ tol·max(1, max|V|); a finite horizon runs H steps of backward induction.
 
+    At a discount near 1 the sweeps converge as γ^n (23,000 sweeps for γ = 0.999, 320,000
+    for γ = 0.9999), but their greedy policy is near the optimal one long before. So on an
+    MDP of at most ``EXACT_MAX_STATES`` states with γ < 1, after ``CHECK_FIRST_SWEEP`` (256)
+    sweeps and each time their number has doubled, up to ``CHECK_ROUNDS`` (4) rounds of
+    policy iteration start from the greedy policy, each policy evaluated exactly (a dense
+    solve) and one backup of its values tested by the same stopping rule: where it holds,
+    those values are returned (``converged`` True), optimal to ``tol``; where not, the
+    sweeps go on. Sweeps that end at ``max_iters`` short of the rule warn.
+
     Args:
         mdp: the MDP.
         reward: (S,) or (S, A) reward.
@@ -71,7 +88,8 @@ def value_iteration(
         values: optional (S,) warm start for an infinite horizon.
 
     Returns:
-        A :class:`PlanningResult` with a one-hot greedy policy (ties to the lowest action).
+        A :class:`PlanningResult` with a one-hot greedy policy (ties to the lowest action);
+        ``n_iters`` counts the sweeps.
 
     Raises:
         TypeError, ValueError: for a reward or warm start of the wrong shape, dtype or values.
@@ -91,16 +109,50 @@ def value_iteration(
 
     v = initial_values(mdp, values)
     rule = Stopping(mdp, tol, what="value iteration")
+    check = mdp.discount < 1 and use_exact(mdp, "auto")
+    next_check = CHECK_FIRST_SWEEP
     n = 0
-    for n in range(1, max_iters + 1):  # noqa: B007 (n is reported)
-        v_new = hard_values(mdp, q_backup(mdp, r, v))
+    for n in range(1, max_iters + 1):
+        q = q_backup(mdp, r, v)
+        v_new = hard_values(mdp, q)
         stop = rule.done(v_new, v)
         v = v_new
         if stop:
             break
+        if check and n == next_check:
+            next_check *= 2
+            checked = _checked_greedy(mdp, r, q, tol)
+            if checked is not None:
+                v, rule.converged = checked, True
+                break
+    else:
+        rule.warn_out_of_iters(
+            max_iters, "raise max_iters, or use policy_iteration(..., evaluation='exact')"
+        )
     converged = rule.converged
     q = q_backup(mdp, r, v)
     return _result(mdp, hard_values(mdp, q), q, greedy_policy(q, tie_tol=tol), n, converged)
+
+
+def _checked_greedy(
+    mdp: TabularMDP, r: torch.Tensor, q: torch.Tensor, tol: float
+) -> torch.Tensor | None:
+    """Up to ``CHECK_ROUNDS`` rounds of policy iteration from the greedy policy of ``q``,
+    each policy's values solved exactly: the first values whose backup meets the stopping
+    rule (they are then optimal to ``tol``: the rule's bound holds for any iterate), or
+    None (also where a system cannot be solved accurately)."""
+    policy = greedy_policy(q, tie_tol=tol)
+    for _ in range(CHECK_ROUNDS):
+        try:
+            v_pi = _solve_values(mdp, r, policy)
+        except ValueError:
+            return None
+        q_pi = q_backup(mdp, r, v_pi)
+        v_next = hard_values(mdp, q_pi)
+        if Stopping(mdp, tol).done(v_next, v_pi):
+            return v_next
+        policy = greedy_policy(q_pi, tie_tol=tol)
+    return None
 
 
 @torch.no_grad()
@@ -164,6 +216,8 @@ def policy_evaluation(
             v = v_new
             if stop:
                 break
+        else:
+            rule.warn_out_of_iters(max_iters, "raise max_iters, or use method='exact'")
         converged = rule.converged
     q = q_backup(mdp, r, v)
     return _result(mdp, policy_values(mdp, policy, q), q, policy, n, converged)

@@ -419,6 +419,12 @@ def soft_value_iteration(
             v, q, log_policy, n, converged = _iterate(
                 mdp, r, temperature, tol, max_iters, init, False
             )
+        if not converged and n >= max_iters:  # (short of it: stalled at rounding, warned)
+            newton = mdp.discount < 1 and chosen != "newton"
+            hint = "raise max_iters" + (", or use solver='newton'" if newton else "")
+            Stopping(mdp, tol, what="soft value iteration").warn_out_of_iters(
+                max_iters, hint, stacklevel=3
+            )
     return PlanningResult.from_log_policy(v, q, log_policy, n_iters=n, converged=converged)
 
 
