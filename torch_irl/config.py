@@ -40,6 +40,7 @@ from torch_irl.fieldtypes import (
     require,
     short_repr,
     short_text,
+    type_hints,
 )
 from torch_irl.kinds import config_fields
 from torch_irl.rewards.registry import REWARDS
@@ -616,7 +617,7 @@ def _checked(value: Any, annotation: Any, key: str) -> Any:
 def _dataclass_from(cls: type, data: Mapping[str, Any], where: str) -> Any:
     """Build a frozen dataclass from a mapping, checking keys, types and __post_init__."""
     _check_keys(data, [f.name for f in dataclasses.fields(cls)], where)
-    hints = typing.get_type_hints(cls)
+    hints = type_hints(cls)
     values = {k: _checked(v, hints[k], f"{where}.{k}") for k, v in data.items()}
     try:
         return cls(**values)
@@ -634,7 +635,7 @@ def _kind_section(
     """A section that picks a kind (``shared[0]``) beside keys of every kind's config
     dataclass (flat: ``features: {kind: kernel, waypoint_every: 3}``); each kind's config
     is read from its own fields, whatever the kind."""
-    hints = typing.get_type_hints(cls)
+    hints = type_hints(cls)
     own = {name: config_fields(k.config) for name, k in kinds.items()}
     _check_keys(data, [*shared, *(f for names in own.values() for f in names)], where)
     values = {k: _checked(data[k], hints[k], f"{where}.{k}") for k in shared if k in data}
@@ -690,7 +691,7 @@ def parse_config(data: Mapping[str, Any] | None, *, source: str = "<dict>") -> E
     try:
         data = _mapping(data, "config")
         _check_keys(data, _TOP_KEYS, "")
-        hints = typing.get_type_hints(ExperimentConfig)
+        hints = type_hints(ExperimentConfig)
         top = {
             k: _checked(data[k], hints[k], k)
             for k in ("name", "seed", "device", "dtype")
@@ -737,7 +738,7 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
     Raises:
         ConfigError: an override without ``=``, an empty key, or a path through a non-mapping.
     """
-    out = yaml.safe_load(yaml.safe_dump(data)) or {}
+    out = copy.deepcopy(dict(data))
     for item in overrides:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():

@@ -39,10 +39,23 @@ __all__ = [
     "require",
     "short_repr",
     "short_text",
+    "type_hints",
 ]
 
 #: The most characters of a value that an error message echoes.
 REPR_LIMIT = 200
+
+
+_HINTS: dict[Any, dict[str, Any]] = {}
+
+
+def type_hints(declaration: Any) -> dict[str, Any]:
+    """``typing.get_type_hints(declaration)``, once per class or function (the config
+    checks ask for the same ones hundreds of times a sweep; do not modify the dict)."""
+    hints = _HINTS.get(declaration)
+    if hints is None:
+        hints = _HINTS[declaration] = typing.get_type_hints(declaration)
+    return hints
 
 
 def short_text(text: str, limit: int = REPR_LIMIT) -> str:
@@ -252,6 +265,6 @@ def check_field_types(instance: Any) -> None:
         FieldTypeError: a value of another type, naming the field, the type and the value
             (a ``TypeError``).
     """
-    hints = typing.get_type_hints(type(instance))
+    hints = type_hints(type(instance))
     for f in dataclasses.fields(instance):
         check_value(getattr(instance, f.name), hints[f.name], f.name)

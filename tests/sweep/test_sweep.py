@@ -1,6 +1,7 @@
 """Sweeps on a local Ray instance: the run directories, the table against the trials' own
-metrics.json files and textbook t-intervals, the figure, a failing trial, resume after a
-SIGKILL without running a finished trial again, and every bad sweep file."""
+metrics.json files and textbook t-intervals, the figure, resume after a SIGKILL without
+running a finished trial again, and every bad sweep file. (A failing trial is recorded in
+tests/sweep/test_sweep_safety.py, in the sweep that holds its directory.)"""
 
 from __future__ import annotations
 
@@ -80,15 +81,6 @@ def test_a_sweep_end_to_end(local_ray, tmp_path):
     # --summarise rebuilds the same table from the run directories.
     again = summarise(sweep_dir)
     assert again["trials"] == table["trials"] and again["summary"] == table["summary"]
-
-
-def test_a_failing_trial_is_recorded_and_the_others_finish(local_ray, tmp_path):
-    spec = load_sweep(_sweep_file(tmp_path, {"trainer.lr": [0.05, 1.0e7]}, seeds=1))
-    table = run_sweep(spec, root=tmp_path / "runs")
-    status = {r["trainer.lr"]: r for r in table["trials"]}
-    assert status[0.05]["status"] == "done"
-    assert status[1.0e7]["status"] == "failed" and "TrainingDiverged" in status[1.0e7]["error"]
-    assert table["failed"] == 1
 
 
 @pytest.mark.slow  # Ray, a kill and a resume: in CI's slow phase

@@ -266,8 +266,12 @@ def test_more_threads_than_any_node_has_cpus_is_refused(local_ray, tmp_path, cap
     assert not (tmp_path / "runs").exists()
 
 
-def test_a_sweep_holds_its_directory_and_says_how_it_goes(local_ray, tmp_path):
-    spec = load_sweep(_sweep_file(tmp_path, {"trainer.lr": [0.1]}, seeds=1))
+def test_a_sweep_holds_its_directory_says_how_it_goes_and_records_a_failing_trial(
+    local_ray, tmp_path
+):
+    # (the tests' one sweep run on Ray in the default tier: lr 1e7 diverges, the other
+    # trial finishes; the slow tier runs whole sweeps end to end)
+    spec = load_sweep(_sweep_file(tmp_path, {"trainer.lr": [0.1, 1.0e7]}, seeds=1))
     sweep_dir = tmp_path / "runs" / "tiny"
     said: list[str] = []
     refusals: list[str] = []
@@ -282,10 +286,14 @@ def test_a_sweep_holds_its_directory_and_says_how_it_goes(local_ray, tmp_path):
                 refusals.append(str(err))
 
     table = run_sweep(spec, root=tmp_path / "runs", announce=announce, progress_every=0.05)
-    assert table["failed"] == 0
+    status = {r["trainer.lr"]: r for r in table["trials"]}
+    assert status[0.1]["status"] == "done"
+    assert status[1.0e7]["status"] == "failed" and "TrainingDiverged" in status[1.0e7]["error"]
+    assert table["failed"] == 1
     assert refusals and f"in use by process {os.getpid()}" in refusals[0]
-    finished = next(i for i, m in enumerate(said) if "done in" in m)
-    assert any(m.endswith("running") and "[0/1 finished" in m for m in said[:finished])
+    first = next(i for i, m in enumerate(said) if "done in" in m or "FAILED" in m)
+    assert any(m.endswith("running") and "[0/2 finished" in m for m in said[:first])
+    assert any("1 failed" in m and "FAILED: " in m and "TrainingDiverged" in m for m in said)
     with RunLock(sweep_dir):  # released at the end
         pass
 
@@ -334,7 +342,7 @@ def test_an_address_where_no_ray_answers_fails_within_the_timeout(tmp_path, monk
             conn.close()
 
     threading.Thread(target=answer, daemon=True).start()
-    monkeypatch.setattr("torch_irl.sweep.execute.CONNECT_TIMEOUT_S", 5.0)
+    monkeypatch.setattr("torch_irl.sweep.execute.CONNECT_TIMEOUT_S", 2.0)
     spec = load_sweep(_sweep_file(tmp_path, {"trainer.lr": [0.1]}, seeds=1))
     try:
         with pytest.raises(SweepError) as info:
@@ -343,6 +351,6 @@ def test_an_address_where_no_ray_answers_fails_within_the_timeout(tmp_path, monk
         server.close()
     message = str(info.value)
     assert message.startswith(f"cannot connect to the Ray cluster at '127.0.0.1:{port}'")
-    assert "no Ray answered within 5 s" in message
+    assert "no Ray answered within 2 s" in message
     assert "\n" not in message and not ray.is_initialized()
     assert not (tmp_path / "runs").exists()

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import sys
-import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,7 +26,7 @@ from torch_irl.envs.gym import from_gymnasium
 from torch_irl.envs.objectworld import objectworld
 from torch_irl.envs.random import random_mdp
 from torch_irl.envs.world import World
-from torch_irl.fieldtypes import FieldError, short_repr, short_text
+from torch_irl.fieldtypes import FieldError, short_repr, short_text, type_hints
 from torch_irl.kinds import add_kind
 
 __all__ = [
@@ -51,7 +50,7 @@ def declared_keys(
     """(annotations, defaults) of the keys a function or dataclass declares: a dataclass's
     fields, or a function's arguments but ``internal`` ones; a key without a default is
     required (absent from the defaults)."""
-    hints = typing.get_type_hints(declaration)
+    hints = type_hints(declaration)
     if dataclasses.is_dataclass(declaration):
         keys, defaults = {}, {}
         for f in dataclasses.fields(declaration):

@@ -19,9 +19,10 @@ from typing import Any
 from torch_irl.config import (
     ConfigError,
     ExperimentConfig,
+    apply_overrides,
     config_to_dict,
     is_plain_name,
-    load_config,
+    parse_config,
     read_yaml,
 )
 from torch_irl.fieldtypes import short_repr, short_text
@@ -134,13 +135,17 @@ class SweepSpec:
         """
         out: list[Trial] = []
         here = Path(self.source).parent
+        read: dict[str, dict[str, Any]] = {}  # each base file read once (load_config, by parts)
         for point in self.points():
             base = str(here / point["base"]) if "base" in point else self.base
             overrides = [f"{k}={json.dumps(v)}" for k, v in point.items() if k != "base"]
             for seed in self.seeds:
                 name = trial_name(point, seed)
                 try:
-                    config = load_config(base, [*self.fixed, *overrides, f"seed={seed}"])
+                    if base not in read:
+                        read[base] = read_yaml(base)
+                    data = apply_overrides(read[base], [*self.fixed, *overrides, f"seed={seed}"])
+                    config = parse_config(data, source=base)
                 except ConfigError as err:
                     raise SweepError(f"{self.source}: trial {name}: {err}") from None
                 out.append(Trial(name, dict(point), seed, config))
