@@ -86,15 +86,13 @@ def test_the_shipped_configs_are_the_documented_ones():
     assert all(f"`{p.name}`" in quickstart for p in CONFIGS)
 
 
-#: Configs whose run end to end takes more than half a minute even with the overrides: in CI's
-#: slow phase (the other configs run in the default tier).
+#: Configs whose run end to end takes more than 5 s on two cores even with the overrides
+#: (6-40 s): in CI's slow phase (the other configs run in the default tier).
 SLOW_CONFIGS = {
     "drone_maxent",
     "drone_maxent_transfer",
     "drone_sarsa_transfer",
     "drone_apprenticeship_transfer",
-    "bus_engine_mle",
-    "gridworld_abbeel_ng",
 }
 
 
