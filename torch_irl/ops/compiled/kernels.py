@@ -46,8 +46,10 @@ if numba is not None:
 __all__: list[str] = []  # compiled code, called through torch_irl.ops.compiled
 
 if numba is not None:
-    # Reassociation and contraction only: no assumption of finite values (−inf marks
-    # disallowed actions in the reference), no approximate functions.
+    # Reassociation, contraction and approximate library functions ("afn": the sweeps'
+    # exponentials and logarithms are vecmath's own, which it does not touch; the library
+    # calls left are a terminal state's log of its number of allowed actions and a norm's
+    # square root). No assumption of finite values: −inf marks disallowed actions.
     _jit = numba.njit(
         parallel=True, cache=True, nogil=True, fastmath={"reassoc", "contract", "afn"}
     )
