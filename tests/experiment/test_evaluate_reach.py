@@ -127,3 +127,25 @@ def test_a_learned_reward_whose_optimal_policy_never_arrives_skips_its_evd():
     assert "eval/evd" not in evaluation.metrics
     assert "cannot be evaluated" in evaluation.skipped["eval/evd"]
     assert np.isfinite(evaluation.metrics["eval/reward_correlation"])
+
+
+def test_a_planner_that_runs_out_of_sweeps_in_the_evaluation_is_a_run_warning(monkeypatch):
+    # A reward learned at γ = 0.98 planned greedily on the γ = 1 world: paying 1 a step, a
+    # drone that never lands collects without bound, so value iteration cannot converge.
+    # (Its budget cut to 300 sweeps, from 10,000, for the test's time.)
+    from torch_irl.planning import exact
+
+    monkeypatch.setitem(exact.value_iteration.__wrapped__.__kwdefaults__, "max_iters", 300)
+    config = _config()
+    config = parse_config(
+        {**config_to_dict(config), "learner": {"discount": 0.98}, "trainer": {"name": "maxent"}}
+    )
+    setup = build(config)
+    assert setup.learner_mdp is not setup.world.mdp and setup.world.mdp.discount == 1
+    mdp = setup.world.mdp
+    paying = torch.ones(mdp.n_states, dtype=mdp.dtype)
+    uniform = mdp.allowed.to(mdp.dtype) / mdp.allowed.sum(-1, keepdim=True).clamp(min=1)
+    ev = evaluate(setup, _Fixed(policy=uniform, reward=paying))
+    said = [w for w in ev.warnings if w.startswith("evaluation: value iteration: max_iters")]
+    assert len(said) == 1 and "max_iters = 300 reached" in said[0]
+    assert "values are unbounded where a policy that never terminates" in said[0]

@@ -9,6 +9,7 @@ with its reason, which the run logs (docs/logging.md).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,12 +117,25 @@ def evaluate(setup: Setup, result: TrainerResult) -> Evaluation:
     fit = {} if setup.panel is None else _choice_fit(setup, result)
     if setup.config.data.path is not None:
         return Evaluation(fit, dict.fromkeys(TRUTH_METRICS, FROM_FILE))
-    evaluation = _against_the_world(setup, result)
+    # The planners' warnings (a solve that ran out of max_iters short of tol: a learned
+    # reward planned on a γ = 1 world that pays for never terminating) become the run's, as
+    # every doubt about its metrics is (docs/logging.md#warnings), each once.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        evaluation = _against_the_world(setup, result)
+    planners: list[str] = []
+    for w in caught:
+        if issubclass(w.category, RuntimeWarning):
+            line = f"evaluation: {w.message}"
+            if line not in planners:
+                planners.append(line)
+        else:  # anything else is passed on as it came
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return Evaluation(
         {**fit, **evaluation.metrics},
         evaluation.skipped,
         evaluation.trap_states,
-        evaluation.warnings,
+        (*evaluation.warnings, *planners),
     )
 
 
