@@ -12,6 +12,7 @@ from torch_irl.data import (
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import (
     PlanningResult,
+    PlanningWarning,
     SoftValueIteration,
     path_maxent,
     policy_evaluation,
@@ -69,6 +70,7 @@ __all__ = [
     "MaximumLikelihoodIRL",
     "Panel",
     "PlanningResult",
+    "PlanningWarning",
     "QLearning",
     "RBFLogisticApprenticeship",
     "SoftValueIteration",

@@ -15,6 +15,7 @@ from oracles import (
 )
 
 from torch_irl import (
+    PlanningWarning,
     TabularMDP,
     policy_evaluation,
     policy_iteration,
@@ -281,19 +282,20 @@ def test_value_iteration_near_a_discount_of_1_finishes_by_policy_iteration(seed)
 
 
 def test_sweeps_that_run_out_of_max_iters_say_so():
+    assert issubclass(PlanningWarning, RuntimeWarning)
     m = random_dense_mdp(np.random.default_rng(0), S=6, A=2, gamma=0.99)
     mdp, r = to_tabular(m), torch.tensor(m.r)
-    with pytest.warns(RuntimeWarning, match=r"value iteration: max_iters = 100 reached short"):
+    with pytest.warns(PlanningWarning, match=r"value iteration: max_iters = 100 reached short"):
         vi = value_iteration(mdp, r, max_iters=100)
     assert not vi.converged and vi.n_iters == 100
     policy = torch.tensor(np.eye(2)[np.zeros(6, dtype=int)])
-    with pytest.warns(RuntimeWarning, match=r"policy evaluation: max_iters = 100 reached"):
+    with pytest.warns(PlanningWarning, match=r"policy evaluation: max_iters = 100 reached"):
         ev = policy_evaluation(mdp, r, policy, method="iterative", max_iters=100)
     assert not ev.converged
     from torch_irl import soft_value_iteration
 
     for gradient in ("implicit", "unrolled"):
-        with pytest.warns(RuntimeWarning, match=r"soft value iteration: max_iters = 5 reached"):
+        with pytest.warns(PlanningWarning, match=r"soft value iteration: max_iters = 5 reached"):
             soft = soft_value_iteration(mdp, r, max_iters=5, solver="sweeps", gradient=gradient)
         assert not soft.converged
 

@@ -32,7 +32,7 @@ from torch_irl.metrics import (
     reward_correlation,
     success_rate,
 )
-from torch_irl.planning import state_visitation, value_iteration
+from torch_irl.planning import PlanningWarning, state_visitation, value_iteration
 from torch_irl.trainers.mle import ChoiceData, choice_log_likelihood
 from torch_irl.trainers.protocol import TrainerResult
 
@@ -117,15 +117,15 @@ def evaluate(setup: Setup, result: TrainerResult) -> Evaluation:
     fit = {} if setup.panel is None else _choice_fit(setup, result)
     if setup.config.data.path is not None:
         return Evaluation(fit, dict.fromkeys(TRUTH_METRICS, FROM_FILE))
-    # The planners' warnings (a solve that ran out of max_iters short of tol: a learned
+    # The planners' warnings (PlanningWarning: a solve short of its tol, e.g. a learned
     # reward planned on a γ = 1 world that pays for never terminating) become the run's, as
     # every doubt about its metrics is (docs/logging.md#warnings), each once.
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)
+        warnings.simplefilter("always", PlanningWarning)
         evaluation = _against_the_world(setup, result)
     planners: list[str] = []
     for w in caught:
-        if issubclass(w.category, RuntimeWarning):
+        if issubclass(w.category, PlanningWarning):
             line = f"evaluation: {w.message}"
             if line not in planners:
                 planners.append(line)

@@ -1,6 +1,6 @@
 """Planners: exact dynamic programming, soft value iteration and visitation measures."""
 
-from torch_irl.planning.bellman import PlanningResult
+from torch_irl.planning.bellman import PlanningResult, PlanningWarning
 from torch_irl.planning.exact import (
     policy_evaluation,
     policy_iteration,
@@ -13,6 +13,7 @@ from torch_irl.planning.visitation import state_visitation
 
 __all__ = [
     "PlanningResult",
+    "PlanningWarning",
     "SoftValueIteration",
     "path_maxent",
     "policy_evaluation",

@@ -18,6 +18,7 @@ from torch_irl.mdp import TabularMDP
 __all__ = [
     "EXACT_MAX_STATES",
     "PlanningResult",
+    "PlanningWarning",
     "Stopping",
     "default_tol",
     "greedy_policy",
@@ -27,6 +28,12 @@ __all__ = [
     "policy_values",
     "use_exact",
 ]
+
+
+class PlanningWarning(RuntimeWarning):
+    """A planner's result that did not meet its tolerance: its iteration reached
+    ``max_iters``, or stopped at its dtype's resolution (the result says ``converged``
+    False). A ``RuntimeWarning``."""
 
 
 @dataclass(frozen=True)
@@ -173,7 +180,7 @@ class Stopping:
             f"the rule needs steps below tol·(1 − ρ)/ρ of the values, finer than "
             f"{self.dtype} resolves ({self.eps:.1e}); use "
             f"{'float64 or ' if self.dtype == 'float32' else ''}a larger tol",
-            RuntimeWarning,
+            PlanningWarning,
             stacklevel=stacklevel,
         )
 
@@ -189,7 +196,7 @@ class Stopping:
         warnings.warn(
             f"{self.what}: max_iters = {max_iters} reached short of tol = {self.tol:g} at "
             f"γ = {self.discount:g}; the result is not converged ({hint}){unbounded}",
-            RuntimeWarning,
+            PlanningWarning,
             stacklevel=stacklevel,
         )
 

@@ -40,6 +40,7 @@ from torch_irl.mdp import TabularMDP
 from torch_irl.planning.anderson import fixed_point
 from torch_irl.planning.bellman import (
     PlanningResult,
+    PlanningWarning,
     Stopping,
     default_tol,
     initial_values,
@@ -248,7 +249,7 @@ def _fixed_point_backward(
         if not converged and n == ctx.max_iters:  # (stalled at rounding: warned already)
             warnings.warn(
                 f"soft value iteration: the adjoint solve did not converge in {n} sweeps",
-                RuntimeWarning,
+                PlanningWarning,
                 stacklevel=2,
             )
     grad_r = pi * u[:, None] if grad_q is None else grad_q + pi * u[:, None]
