@@ -78,9 +78,7 @@ def value_iteration(
     policy iteration start from the greedy policy, each policy evaluated exactly (a dense
     solve) and one backup of its values tested by the same stopping rule: where it holds,
     those values are returned (``converged`` True), optimal to ``tol``; where not, the
-    sweeps go on. (Not where a step of one rounding error could not meet the rule: float32
-    from γ ≈ 0.99 on at the default ``tol``.) Sweeps that end at ``max_iters`` short of the
-    rule warn.
+    sweeps go on. Sweeps that end at ``max_iters`` short of the rule warn.
 
     Args:
         mdp: the MDP.
@@ -111,14 +109,7 @@ def value_iteration(
 
     v = initial_values(mdp, values)
     rule = Stopping(mdp, tol, what="value iteration")
-    # (Where even a step of one rounding error, ε·|V|, cannot meet the rule, a check cannot
-    # either: float32 from γ ≈ 0.99 on at the default tol.)
-    eps = torch.finfo(mdp.dtype).eps
-    check = (
-        mdp.discount < 1
-        and use_exact(mdp, "auto")
-        and mdp.discount / (1 - mdp.discount) * eps < tol
-    )
+    check = mdp.discount < 1 and use_exact(mdp, "auto")
     next_check = CHECK_FIRST_SWEEP
     n = 0
     for n in range(1, max_iters + 1):
