@@ -396,7 +396,8 @@ def test_each_state_gets_an_arrow_in_its_own_cell_pointing_its_way():
     # the other, or a dot for "stay". The cells are found from the axes' frame.
     world = gridworld(5)
     n, names = world.mdp.n_states, world.action_names
-    choice = torch.arange(n) % len(names)
+    rows, cols = world.coords[:, 0], world.coords[:, 1]
+    choice = (rows + 2 * cols) % len(names)  # differs along rows and along columns
     policy = torch.nn.functional.one_hot(choice, len(names)).double()
     policy[:, 0] += 0.01  # a most likely action, not a tie
     policy[torch.arange(n), choice] += 0.5

@@ -271,7 +271,7 @@ def test_value_iteration_meets_tol_relative_to_the_values_at_high_discount():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_value_iteration_near_a_discount_of_1_finishes_by_policy_iteration(seed):
-    # γ = 0.9999: the sweeps alone would need some 300,000 to meet the rule; the optimal
+    # γ = 0.9999: the sweeps alone would need some 230,000 to meet the rule; the optimal
     # values by enumeration of every deterministic policy (each a linear solve).
     m = random_dense_mdp(np.random.default_rng(seed), S=6, A=2, gamma=0.9999)
     best = brute_force_optimal_values(m)
@@ -279,6 +279,25 @@ def test_value_iteration_near_a_discount_of_1_finishes_by_policy_iteration(seed)
     assert res.converged and res.n_iters < 10_000
     np.testing.assert_allclose(as_numpy(res.values), best, rtol=1e-9, atol=0)
     np.testing.assert_allclose(evaluate(m, as_numpy(res.policy)), best, rtol=1e-9, atol=0)
+
+
+def test_near_a_discount_of_1_an_advantage_smaller_than_tol_is_still_taken():
+    # State 0 stays for 1 a step (action 0) or moves to state 1 (action 1), which pays
+    # 1 + ε a step forever; ε makes moving better by 5e-6 in value (of 10⁴), beyond tol·|V|
+    # = 1e-6, while its advantage in one step, 5e-10, is far inside a tie window of
+    # tol·|Q| = 1e-6. After 256 sweeps staying still looks better: the check must take the
+    # improvement, and the returned policy must not call it a tie.
+    gamma, gain = 0.9999, 5e-6
+    eps = (1 + gain * (1 - gamma)) / gamma - 1
+    P = torch.zeros(2, 2, 2, dtype=torch.float64)
+    P[0, 0, 0] = P[0, 1, 1] = P[1, :, 1] = 1.0
+    mdp = TabularMDP.from_dense(P, torch.tensor([1.0, 0.0], dtype=torch.float64), discount=gamma)
+    reward = torch.tensor([[1.0, 0.0], [1.0 + eps, 1.0 + eps]], dtype=torch.float64)
+    res = value_iteration(mdp, reward)
+    v1 = (1 + eps) / (1 - gamma)  # the optimal values by hand
+    assert res.converged and res.n_iters < 10_000
+    np.testing.assert_allclose(as_numpy(res.values), [gamma * v1, v1], rtol=1e-12, atol=0)
+    assert res.policy[0].tolist() == [0.0, 1.0]
 
 
 def test_sweeps_that_run_out_of_max_iters_say_so():

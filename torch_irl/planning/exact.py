@@ -71,7 +71,7 @@ def value_iteration(
     Discounted and shortest-path problems iterate V ← max_a Q(V) from ``values`` (default 0)
     until max|ΔV| ≤ tol·max(1, max|V|); a finite horizon runs H steps of backward induction.
 
-    At a discount near 1 the sweeps converge as γ^n (23,000 sweeps for γ = 0.999, 320,000
+    At a discount near 1 the sweeps converge as γ^n (23,000 sweeps for γ = 0.999, 230,000
     for γ = 0.9999), but their greedy policy is near the optimal one long before. So on an
     MDP of at most ``EXACT_MAX_STATES`` states with γ < 1, after ``CHECK_FIRST_SWEEP`` (256)
     sweeps and each time their number has doubled, up to ``CHECK_ROUNDS`` (4) rounds of
@@ -88,8 +88,9 @@ def value_iteration(
         values: optional (S,) warm start for an infinite horizon.
 
     Returns:
-        A :class:`PlanningResult` with a one-hot greedy policy (ties to the lowest action);
-        ``n_iters`` counts the sweeps.
+        A :class:`PlanningResult` with a one-hot greedy policy: ties to the lowest action,
+        two actions tying when their values differ by at most tol·(1 − γ)·max(1, |Q|)
+        (tol·max(1, |Q|) for γ = 1 and finite horizons); ``n_iters`` counts the sweeps.
 
     Raises:
         TypeError, ValueError: for a reward or warm start of the wrong shape, dtype or values.
@@ -127,11 +128,23 @@ def value_iteration(
                 break
     else:
         rule.warn_out_of_iters(
-            max_iters, "raise max_iters, or use policy_iteration(..., evaluation='exact')"
+            max_iters,
+            "raise max_iters, or use policy_iteration(..., evaluation='exact')"
+            if mdp.discount < 1
+            else "raise max_iters if they converge slowly",
         )
     converged = rule.converged
     q = q_backup(mdp, r, v)
-    return _result(mdp, hard_values(mdp, q), q, greedy_policy(q, tie_tol=tol), n, converged)
+    return _result(
+        mdp, hard_values(mdp, q), q, greedy_policy(q, tie_tol=_ties(mdp, tol)), n, converged
+    )
+
+
+def _ties(mdp: TabularMDP, tol: float) -> float:
+    """The relative window of a tie between two actions' values: tol·(1 − γ) for γ < 1, as an
+    action worse by δ at every step loses δ/(1 − γ) of value (a window of tol would lose up
+    to tol/(1 − γ), relative); tol for γ = 1."""
+    return tol * (1 - mdp.discount) if mdp.discount < 1 else tol
 
 
 def _checked_greedy(
@@ -141,7 +154,9 @@ def _checked_greedy(
     each policy's values solved exactly: the first values whose backup meets the stopping
     rule (they are then optimal to ``tol``: the rule's bound holds for any iterate), or
     None (also where a system cannot be solved accurately)."""
-    policy = greedy_policy(q, tie_tol=tol)
+    # (Strictly greedy: an improvement ignored within a tie window would be left undone,
+    # and the rule, which asks for steps below tol·(1 − γ)/γ, never met.)
+    policy = greedy_policy(q)
     for _ in range(CHECK_ROUNDS):
         try:
             v_pi = _solve_values(mdp, r, policy)
@@ -151,7 +166,7 @@ def _checked_greedy(
         v_next = hard_values(mdp, q_pi)
         if Stopping(mdp, tol).done(v_next, v_pi):
             return v_next
-        policy = greedy_policy(q_pi, tie_tol=tol)
+        policy = greedy_policy(q_pi)
     return None
 
 
@@ -217,7 +232,12 @@ def policy_evaluation(
             if stop:
                 break
         else:
-            rule.warn_out_of_iters(max_iters, "raise max_iters, or use method='exact'")
+            rule.warn_out_of_iters(
+                max_iters,
+                "raise max_iters, or use method='exact'"
+                if mdp.discount < 1
+                else "raise max_iters if they converge slowly",
+            )
         converged = rule.converged
     q = q_backup(mdp, r, v)
     return _result(mdp, policy_values(mdp, policy, q), q, policy, n, converged)

@@ -422,7 +422,9 @@ def soft_value_iteration(
             )
         if not converged and n >= max_iters:  # (short of it: stalled at rounding, warned)
             newton = mdp.discount < 1 and chosen != "newton"
-            hint = "raise max_iters" + (", or use solver='newton'" if newton else "")
+            hint = "raise max_iters" + (
+                ", or use solver='newton'" if newton else " if they converge slowly"
+            )
             Stopping(mdp, tol, what="soft value iteration").warn_out_of_iters(
                 max_iters, hint, stacklevel=3
             )
