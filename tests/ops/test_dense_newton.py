@@ -13,7 +13,7 @@ import torch
 from conftest import to_tabular
 from oracles import DenseMDP, random_dense_mdp
 
-from torch_irl import TabularMDP, ops
+from torch_irl import PlanningWarning, TabularMDP, ops
 from torch_irl.planning import newton
 
 pytestmark = pytest.mark.skipif(
@@ -118,7 +118,7 @@ def test_a_tolerance_below_the_resolution_stalls_with_the_rules_warning():
                 values=torch.zeros(10, dtype=torch.float64),
             )
         assert not sol.converged and not sol.failed
-        messages.append([str(w.message) for w in caught if w.category is RuntimeWarning])
+        messages.append([str(w.message) for w in caught if w.category is PlanningWarning])
     assert len(messages[0]) == 1 and "resolution" in messages[0][0]
     assert len(messages[1]) == 1
     assert messages[0][0].split(" (a relative")[0] == messages[1][0].split(" (a relative")[0]
