@@ -5,6 +5,7 @@ against a dense backward recursion written here."""
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,6 +14,7 @@ import torch
 import yaml
 from conftest import as_numpy
 
+from torch_irl import PlanningWarning
 from torch_irl.config import config_to_dict, parse_config
 from torch_irl.experiment import build, evaluate, train_main
 
@@ -145,7 +147,14 @@ def test_a_planner_that_runs_out_of_sweeps_in_the_evaluation_is_a_run_warning(mo
     mdp = setup.world.mdp
     paying = torch.ones(mdp.n_states, dtype=mdp.dtype)
     uniform = mdp.allowed.to(mdp.dtype) / mdp.allowed.sum(-1, keepdim=True).clamp(min=1)
-    ev = evaluate(setup, _Fixed(policy=uniform, reward=paying))
+    fixed = _Fixed(policy=uniform, reward=paying)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PlanningWarning)  # collected by the final evaluation
+        ev = evaluate(setup, fixed)
     said = [w for w in ev.warnings if w.startswith("evaluation: value iteration: max_iters")]
     assert len(said) == 1 and "max_iters = 300 reached" in said[0]
     assert "values are unbounded where a policy that never terminates" in said[0]
+    # An evaluation during training (collect=False) warns them as they come instead.
+    with pytest.warns(PlanningWarning, match="value iteration: max_iters = 300 reached"):
+        during = evaluate(setup, fixed, collect=False)
+    assert not any(w.startswith("evaluation: ") for w in during.warnings)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -300,6 +302,34 @@ def test_near_a_discount_of_1_an_advantage_smaller_than_tol_is_still_taken():
     assert res.policy[0].tolist() == [0.0, 1.0]
 
 
+def test_the_check_takes_improvements_a_tie_window_would_leave_undone():
+    # 2048 states at γ = 0.999 without a terminal state: the sweeps would need 23,000; a
+    # check whose improvement ignored advantages within tol·|Q| never met the rule here
+    # (13 s, not converged). The rule checked again in NumPy on the dense table.
+    from torch_irl.envs import gridworld
+
+    world = gridworld((32, 64), slip=0.1, discount=0.999, goal_terminal=False)
+    mdp = world.mdp
+    res = value_iteration(mdp, world.true_reward)
+    assert res.converged and res.n_iters == 256
+    v = as_numpy(res.values)
+    r = as_numpy(mdp.check_reward(world.true_reward))  # (S, A), −inf where disallowed
+    q = np.where(as_numpy(mdp.allowed), r + 0.999 * mdp.to_dense().numpy() @ v, -np.inf)
+    step = np.abs(q.max(-1) - v).max()
+    assert 0.999 / 0.001 * step <= 1e-10 * max(1.0, np.abs(v).max())
+
+
+def test_exact_ties_stay_ties_in_float32_at_high_discount():
+    # Scaling a reward by c > 0 changes no optimal policy; in float32 at γ = 0.999 a tie
+    # window of tol·(1 − γ) = 1e-8 lies below rounding (ε = 1.2e-7), and the ties of the
+    # grid's symmetric moves went to whichever action rounding favoured.
+    from torch_irl.envs import gridworld
+
+    world = gridworld(8, slip=0.1, discount=0.999, dtype=torch.float32)
+    policies = [value_iteration(world.mdp, c * world.true_reward).policy for c in (1.0, 1.5, 0.7)]
+    assert torch.equal(policies[0], policies[1]) and torch.equal(policies[0], policies[2])
+
+
 def test_sweeps_that_run_out_of_max_iters_say_so():
     assert issubclass(PlanningWarning, RuntimeWarning)
     m = random_dense_mdp(np.random.default_rng(0), S=6, A=2, gamma=0.99)
@@ -312,7 +342,14 @@ def test_sweeps_that_run_out_of_max_iters_say_so():
         ev = policy_evaluation(mdp, r, policy, method="iterative", max_iters=100)
     assert not ev.converged
     from torch_irl import soft_value_iteration
+    from torch_irl.planning.bellman import planning_warnings
 
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PlanningWarning)  # collected, not warned
+        with planning_warnings() as said:
+            value_iteration(mdp, r, max_iters=100)
+            value_iteration(mdp, r, max_iters=100)
+    assert len(said) == 1 and said[0].startswith("value iteration: max_iters = 100 reached")
     for gradient in ("implicit", "unrolled"):
         with pytest.warns(PlanningWarning, match=r"soft value iteration: max_iters = 5 reached"):
             soft = soft_value_iteration(mdp, r, max_iters=5, solver="sweeps", gradient=gradient)

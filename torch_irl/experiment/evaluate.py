@@ -9,7 +9,7 @@ with its reason, which the run logs (docs/logging.md).
 
 from __future__ import annotations
 
-import warnings
+import contextlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,7 +32,8 @@ from torch_irl.metrics import (
     reward_correlation,
     success_rate,
 )
-from torch_irl.planning import PlanningWarning, state_visitation, value_iteration
+from torch_irl.planning import state_visitation, value_iteration
+from torch_irl.planning.bellman import planning_warnings
 from torch_irl.trainers.mle import ChoiceData, choice_log_likelihood
 from torch_irl.trainers.protocol import TrainerResult
 
@@ -107,35 +108,31 @@ TRUTH_METRICS = (
 )
 
 
-def evaluate(setup: Setup, result: TrainerResult) -> Evaluation:
+def evaluate(setup: Setup, result: TrainerResult, *, collect: bool = True) -> Evaluation:
     """The ``eval/`` metrics of a trainer's result (docs/logging.md).
 
     With a panel (``data``), the fit to its choices (``eval/choice_agreement``,
     ``eval/log_likelihood_per_choice``); for a panel read from a file, only those: the
-    world's reward and expert are then a model, not the truth.
+    world's reward and expert are then a model, not the truth. With ``collect`` the
+    planners' warnings are among the evaluation's ``warnings``; without (an evaluation
+    during training, whose warnings the run does not list), they are warned as they come.
     """
     fit = {} if setup.panel is None else _choice_fit(setup, result)
     if setup.config.data.path is not None:
         return Evaluation(fit, dict.fromkeys(TRUTH_METRICS, FROM_FILE))
-    # The planners' warnings (PlanningWarning: a solve short of its tol, e.g. a learned
-    # reward planned on a γ = 1 world that pays for never terminating) become the run's, as
-    # every doubt about its metrics is (docs/logging.md#warnings), each once.
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", PlanningWarning)
+    # The planners' warnings (a solve short of its tol, e.g. a learned reward planned on a
+    # γ = 1 world that pays for never terminating) become the run's, as every doubt about
+    # its metrics is (docs/logging.md#warnings), each distinct message once.
+    collecting: contextlib.AbstractContextManager[list[str]] = (
+        planning_warnings() if collect else contextlib.nullcontext([])
+    )
+    with collecting as planners:
         evaluation = _against_the_world(setup, result)
-    planners: list[str] = []
-    for w in caught:
-        if issubclass(w.category, PlanningWarning):
-            line = f"evaluation: {w.message}"
-            if line not in planners:
-                planners.append(line)
-        else:  # anything else is passed on as it came
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return Evaluation(
         {**fit, **evaluation.metrics},
         evaluation.skipped,
         evaluation.trap_states,
-        (*evaluation.warnings, *planners),
+        (*evaluation.warnings, *(f"evaluation: {line}" for line in planners)),
     )
 
 

@@ -508,7 +508,7 @@ def _train_and_evaluate(current: _Run, logger: RunLogger) -> dict[str, Any]:
                 logger.image(f"images/{name}", image, step)
         each = setup.config.evaluation.every
         if each and step // each > before // each:
-            logger.scalars(step, evaluate(setup, trainer.fit(steps=0)).metrics)
+            logger.scalars(step, evaluate(setup, trainer.fit(steps=0), collect=False).metrics)
     result = trainer.fit(steps=0)
     evaluation = evaluate(setup, result)
     logger.scalars(trainer.step, evaluation.metrics)

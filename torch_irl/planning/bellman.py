@@ -7,8 +7,11 @@ its Q row is 0 on allowed actions, so that its (unused) policy row is uniform ov
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import itertools
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import torch
@@ -24,6 +27,7 @@ __all__ = [
     "greedy_policy",
     "hard_values",
     "initial_values",
+    "planning_warnings",
     "policy_matrix",
     "policy_values",
     "use_exact",
@@ -34,6 +38,36 @@ class PlanningWarning(RuntimeWarning):
     """A planner's result that did not meet its tolerance: its iteration reached
     ``max_iters``, or stopped at its dtype's resolution (the result says ``converged``
     False). A ``RuntimeWarning``."""
+
+
+#: The list that :func:`planning_warnings` collects into, where one is open.
+_COLLECTING: contextvars.ContextVar[list[str] | None] = contextvars.ContextVar(
+    "planning_warnings", default=None
+)
+
+
+@contextlib.contextmanager
+def planning_warnings() -> Iterator[list[str]]:
+    """Inside, the planners' warnings (:class:`PlanningWarning`) are collected into the list
+    it yields, each distinct message once, instead of being warned (the evaluation of a run
+    reports them as the run's warnings). Other warnings are untouched."""
+    said: list[str] = []
+    token = _COLLECTING.set(said)
+    try:
+        yield said
+    finally:
+        _COLLECTING.reset(token)
+
+
+def planning_warning(message: str, *, stacklevel: int) -> None:
+    """Warn ``message`` as a :class:`PlanningWarning`, or collect it where
+    :func:`planning_warnings` is open (``stacklevel`` as for ``warnings.warn``, counted from
+    the caller of this function)."""
+    said = _COLLECTING.get()
+    if said is None:
+        warnings.warn(message, PlanningWarning, stacklevel=stacklevel + 1)
+    elif message not in said:
+        said.append(message)
 
 
 @dataclass(frozen=True)
@@ -174,13 +208,12 @@ class Stopping:
         reached = (
             "" if rho is None else f" (a relative error near {rho / (1 - rho) * delta / scale:.1e})"
         )
-        warnings.warn(
+        planning_warning(
             f"{self.what}: stopped at {self.dtype}'s resolution before meeting tol = "
             f"{self.tol:g}{reached}: at a contraction of {rho if rho is not None else 1:.6g} "
             f"the rule needs steps below tol·(1 − ρ)/ρ of the values, finer than "
             f"{self.dtype} resolves ({self.eps:.1e}); use "
             f"{'float64 or ' if self.dtype == 'float32' else ''}a larger tol",
-            PlanningWarning,
             stacklevel=stacklevel,
         )
 
@@ -193,10 +226,9 @@ class Stopping:
             if self.discount == 1
             else ""
         )
-        warnings.warn(
+        planning_warning(
             f"{self.what}: max_iters = {max_iters} reached short of tol = {self.tol:g} at "
             f"γ = {self.discount:g}; the result is not converged ({hint}){unbounded}",
-            PlanningWarning,
             stacklevel=stacklevel,
         )
 

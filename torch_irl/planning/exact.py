@@ -89,8 +89,9 @@ def value_iteration(
 
     Returns:
         A :class:`PlanningResult` with a one-hot greedy policy: ties to the lowest action,
-        two actions tying when their values differ by at most tol·(1 − γ)·max(1, |Q|)
-        (tol·max(1, |Q|) for γ = 1 and finite horizons); ``n_iters`` counts the sweeps.
+        two actions tying when their values differ by at most tol·(1 − γ)·max(1, |Q|), but
+        at least 8 ε·max(1, |Q|) (tol·max(1, |Q|) for γ = 1 and finite horizons);
+        ``n_iters`` counts the sweeps.
 
     Raises:
         TypeError, ValueError: for a reward or warm start of the wrong shape, dtype or values.
@@ -143,8 +144,11 @@ def value_iteration(
 def _ties(mdp: TabularMDP, tol: float) -> float:
     """The relative window of a tie between two actions' values: tol·(1 − γ) for γ < 1, as an
     action worse by δ at every step loses δ/(1 − γ) of value (a window of tol would lose up
-    to tol/(1 − γ), relative); tol for γ = 1."""
-    return tol * (1 - mdp.discount) if mdp.discount < 1 else tol
+    to tol/(1 − γ), relative), but no finer than 8 ε, rounding's reach (float32 at
+    γ ≥ 0.99: exact ties must stay ties); tol for γ = 1."""
+    if mdp.discount == 1:
+        return tol
+    return max(tol * (1 - mdp.discount), 8 * torch.finfo(mdp.dtype).eps)
 
 
 def _checked_greedy(

@@ -40,10 +40,10 @@ from torch_irl.mdp import TabularMDP
 from torch_irl.planning.anderson import fixed_point
 from torch_irl.planning.bellman import (
     PlanningResult,
-    PlanningWarning,
     Stopping,
     default_tol,
     initial_values,
+    planning_warning,
 )
 from torch_irl.planning.extrapolation import Extrapolation
 from torch_irl.planning.newton import (
@@ -247,9 +247,8 @@ def _fixed_point_backward(
         )
         ctx.info.update(adjoint=u, adjoint_iters=n)
         if not converged and n == ctx.max_iters:  # (stalled at rounding: warned already)
-            warnings.warn(
+            planning_warning(
                 f"soft value iteration: the adjoint solve did not converge in {n} sweeps",
-                PlanningWarning,
                 stacklevel=2,
             )
     grad_r = pi * u[:, None] if grad_q is None else grad_q + pi * u[:, None]
