@@ -219,16 +219,18 @@ class Stopping:
 
     def warn_out_of_iters(self, max_iters: int, hint: str, *, stacklevel: int = 4) -> None:
         """The warning of an iteration that ran ``max_iters`` steps short of the rule (its
-        result says ``converged`` False); ``hint`` says what would meet it."""
-        unbounded = (
-            "; at γ = 1 the values are unbounded where a policy that never terminates "
-            "collects reward on its cycle"
-            if self.discount == 1
-            else ""
-        )
+        result says ``converged`` False); ``hint`` says what would meet it for γ < 1. At
+        γ = 1 the values may be unbounded instead, and the warning says so."""
+        if self.discount == 1:
+            hint = (
+                "raise max_iters if they converge slowly); at γ = 1 the values are unbounded "
+                "where a policy that never terminates collects reward on its cycle"
+            )
+        else:
+            hint += ")"
         planning_warning(
             f"{self.what}: max_iters = {max_iters} reached short of tol = {self.tol:g} at "
-            f"γ = {self.discount:g}; the result is not converged ({hint}){unbounded}",
+            f"γ = {self.discount:g}; the result is not converged ({hint}",
             stacklevel=stacklevel,
         )
 

@@ -129,10 +129,7 @@ def value_iteration(
                 break
     else:
         rule.warn_out_of_iters(
-            max_iters,
-            "raise max_iters, or use policy_iteration(..., evaluation='exact')"
-            if mdp.discount < 1
-            else "raise max_iters if they converge slowly",
+            max_iters, "raise max_iters, or use policy_iteration(..., evaluation='exact')"
         )
     converged = rule.converged
     q = q_backup(mdp, r, v)
@@ -236,12 +233,7 @@ def policy_evaluation(
             if stop:
                 break
         else:
-            rule.warn_out_of_iters(
-                max_iters,
-                "raise max_iters, or use method='exact'"
-                if mdp.discount < 1
-                else "raise max_iters if they converge slowly",
-            )
+            rule.warn_out_of_iters(max_iters, "raise max_iters, or use method='exact'")
         converged = rule.converged
     q = q_backup(mdp, r, v)
     return _result(mdp, policy_values(mdp, policy, q), q, policy, n, converged)

@@ -420,12 +420,7 @@ def soft_value_iteration(
                 mdp, r, temperature, tol, max_iters, init, False
             )
         if not converged and n >= max_iters:  # (short of it: stalled at rounding, warned)
-            if mdp.discount == 1:
-                hint = "raise max_iters if they converge slowly"
-            elif chosen != "newton":
-                hint = "raise max_iters, or use solver='newton'"
-            else:
-                hint = "raise max_iters"
+            hint = "raise max_iters" + (", or use solver='newton'" if chosen != "newton" else "")
             Stopping(mdp, tol, what="soft value iteration").warn_out_of_iters(
                 max_iters, hint, stacklevel=3
             )
