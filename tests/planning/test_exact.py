@@ -248,24 +248,29 @@ def _exact_values(mdp, reward):
     return policy_evaluation(mdp, reward, policy, method="exact").values
 
 
-def test_value_iteration_meets_tol_relative_to_the_values_at_high_discount():
+def test_value_iteration_meets_tol_relative_to_the_values_at_high_discount(monkeypatch):
     from torch_irl import value_iteration
     from torch_irl.envs import random_mdp
+    from torch_irl.planning import exact as planners
 
     world = random_mdp(50, 4, 3, discount=0.999, generator=torch.Generator().manual_seed(0))
     exact = _exact_values(world.mdp, world.true_reward)
+    low_mdp, low_reward = world.mdp.to(dtype=torch.float32), world.true_reward.float()
+    # With its check (in float64), float32 meets tol = 1e-5 too.
+    low = value_iteration(low_mdp, low_reward)
+    assert low.converged and low.n_iters == planners.CHECK_FIRST_SWEEP
+    relative = float((low.values.double() - exact).abs().max() / exact.abs().max())
+    assert relative < 1e-5
+    # The sweeps alone (no check):
+    monkeypatch.setattr(planners, "CHECK_FIRST_SWEEP", 10**9)
     res = value_iteration(world.mdp, world.true_reward, tol=1e-10, max_iters=100_000)
     assert res.converged
     error = float((res.values - exact).abs().max())
     assert error <= 1e-10 * float(exact.abs().max())
-    # float32 cannot: it says so, stops at its resolution, and is far closer than before
-    # (the old rule stopped 8 away from values of 826).
+    # float32 sweeps cannot: they say so, stop at their resolution, and are far closer than
+    # before (the old rule stopped 8 away from values of 826).
     with pytest.warns(RuntimeWarning, match="stopped at float32's resolution"):
-        low = value_iteration(
-            world.mdp.to(dtype=torch.float32),
-            world.true_reward.float(),
-            max_iters=100_000,
-        )
+        low = value_iteration(low_mdp, low_reward, max_iters=100_000)
     assert not low.converged and low.n_iters < 100_000
     relative = float((low.values.double() - exact).abs().max() / exact.abs().max())
     assert relative < 2e-3
@@ -317,6 +322,69 @@ def test_the_check_takes_improvements_a_tie_window_would_leave_undone():
     q = np.where(as_numpy(mdp.allowed), r + 0.999 * mdp.to_dense().numpy() @ v, -np.inf)
     step = np.abs(q.max(-1) - v).max()
     assert 0.999 / 0.001 * step <= 1e-10 * max(1.0, np.abs(v).max())
+
+
+def test_policy_iteration_with_exact_evaluation_takes_an_advantage_below_tol():
+    # One state with two loops paying 1 and 1 + δ a step at γ = 0.9999: the second is worth
+    # δ/(1 − γ) = 5e-3 more (5e-7 of the value 10⁴, 5,000 tol), but its advantage in one
+    # step, δ = 5e-7, lies within a window of tol·|Q| = 1e-6, which kept the first loop.
+    gamma, delta = 0.9999, 5e-7
+    P = torch.ones(1, 2, 1, dtype=torch.float64)
+    mdp = TabularMDP.from_dense(P, torch.ones(1, dtype=torch.float64), discount=gamma)
+    reward = torch.tensor([[1.0, 1.0 + delta]], dtype=torch.float64)
+    first = torch.tensor([[1.0, 0.0]], dtype=torch.float64)
+    res = policy_iteration(mdp, reward, policy=first, evaluation="exact")
+    assert res.converged and res.policy[0].tolist() == [0.0, 1.0]
+    np.testing.assert_allclose(as_numpy(res.values), [(1 + delta) / (1 - gamma)], rtol=1e-12)
+
+
+def test_float32_exact_evaluation_is_solved_in_float64():
+    # In float32 at γ = 0.99 a float32 solve is accurate to about 1e-5 of the values: its
+    # refinement step refused it as a policy that never terminates (in a discounted MDP
+    # without terminal states) for policy iteration's policies here. The oracle: NumPy's
+    # solve and value iteration on the float32 table in float64.
+    rng = np.random.default_rng(0)
+    m = random_dense_mdp(rng, 30, 4, gamma=0.99, branching=3)
+    m.P = m.P.astype(np.float32).astype(np.float64)
+    m.r = m.r.astype(np.float32).astype(np.float64)
+    mdp, reward = to_tabular(m, dtype=torch.float32), torch.tensor(m.r, dtype=torch.float32)
+    res = policy_iteration(mdp, reward, evaluation="exact")
+    assert res.converged and res.values.dtype == torch.float32
+    policy = as_numpy(res.policy).astype(np.float64)
+    np.testing.assert_allclose(as_numpy(res.values), evaluate(m, policy), rtol=1e-6, atol=0)
+    best = np.zeros(m.S)
+    for _ in range(5_000):  # 0.99⁵⁰⁰⁰ ≈ 1e-22
+        best = (m.r + m.gamma * m.P @ best).max(-1)
+    assert (best - evaluate(m, policy)).max() <= 1e-5 * np.abs(best).max()
+
+
+def test_float32_value_iteration_near_a_discount_of_1_finishes_by_policy_iteration():
+    # float32 sweeps stop at float32's resolution near γ = 1 (here 7,429 sweeps at
+    # γ = 0.999, converged False); the check, run in float64, meets the rule after 256. The
+    # oracle: policy iteration in NumPy, each policy solved exactly, on the float32 table.
+    from torch_irl.envs import gridworld
+
+    gamma = 0.999
+    world = gridworld(16, slip=0.2, discount=gamma, goal_terminal=False, dtype=torch.float32)
+    mdp = world.mdp
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PlanningWarning)
+        res = value_iteration(mdp, world.true_reward)
+    assert res.converged and res.n_iters == 256 and res.values.dtype == torch.float32
+    P = mdp.to_dense().numpy().astype(np.float64)  # (S, A, S), no terminal state
+    r = as_numpy(mdp.check_reward(world.true_reward)).astype(np.float64)
+    S = mdp.n_states
+    actions = np.zeros(S, dtype=int)
+    for _ in range(50):
+        v = np.linalg.solve(np.eye(S) - gamma * P[np.arange(S), actions], r[np.arange(S), actions])
+        q = r + gamma * P @ v
+        better = q.max(-1) > q[np.arange(S), actions] + 1e-12 * np.abs(v).max()
+        if not better.any():
+            break
+        actions = np.where(better, q.argmax(-1), actions)
+    else:
+        raise AssertionError("the oracle's policy iteration did not settle")
+    np.testing.assert_allclose(as_numpy(res.values), v, rtol=1e-6, atol=0)
 
 
 def test_exact_ties_stay_ties_in_float32_at_high_discount():

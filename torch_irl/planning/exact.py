@@ -76,9 +76,10 @@ def value_iteration(
     MDP of at most ``EXACT_MAX_STATES`` states with γ < 1, after ``CHECK_FIRST_SWEEP`` (256)
     sweeps and each time their number has doubled, up to ``CHECK_ROUNDS`` (4) rounds of
     policy iteration start from the greedy policy, each policy evaluated exactly (a dense
-    solve) and one backup of its values tested by the same stopping rule: where it holds,
-    those values are returned (``converged`` True), optimal to ``tol``; where not, the
-    sweeps go on. Sweeps that end at ``max_iters`` short of the rule warn.
+    solve) and one backup of its values tested by the same stopping rule, all in float64
+    whatever the MDP's dtype: where it holds, those values are returned (``converged``
+    True), optimal to ``tol``; where not, the sweeps go on. Sweeps that end at
+    ``max_iters`` short of the rule warn.
 
     Args:
         mdp: the MDP.
@@ -153,20 +154,25 @@ def _checked_greedy(
 ) -> torch.Tensor | None:
     """Up to ``CHECK_ROUNDS`` rounds of policy iteration from the greedy policy of ``q``,
     each policy's values solved exactly: the first values whose backup meets the stopping
-    rule (they are then optimal to ``tol``: the rule's bound holds for any iterate), or
-    None (also where a system cannot be solved accurately)."""
+    rule (they are then optimal to ``tol``: the rule's bound holds for any iterate), in the
+    MDP's dtype, or None (also where a system cannot be solved accurately). The rounds run
+    in float64 whatever the MDP's dtype: in float32 one backup's rounding, about ε·|V|,
+    exceeds the rule's steps of tol·(1 − γ)/γ·|V| from γ ≈ 0.99 on, so a float32 check could
+    not meet the rule that its values meet."""
     # (Strictly greedy: an improvement ignored within a tie window would be left undone,
     # and the rule, which asks for steps below tol·(1 − γ)/γ, never met.)
-    policy = greedy_policy(q)
+    wide = mdp if mdp.dtype == torch.float64 else mdp.to(dtype=torch.float64)
+    r = r.to(torch.float64)
+    policy = greedy_policy(q.to(torch.float64))
     for _ in range(CHECK_ROUNDS):
         try:
-            v_pi = _solve_values(mdp, r, policy)
+            v_pi = _solve_values(wide, r, policy)
         except ValueError:
             return None
-        q_pi = q_backup(mdp, r, v_pi)
-        v_next = hard_values(mdp, q_pi)
-        if Stopping(mdp, tol).done(v_next, v_pi):
-            return v_next
+        q_pi = q_backup(wide, r, v_pi)
+        v_next = hard_values(wide, q_pi)
+        if Stopping(wide, tol).done(v_next, v_pi):
+            return v_next.to(mdp.dtype)
         policy = greedy_policy(q_pi)
     return None
 
@@ -240,16 +246,18 @@ def policy_evaluation(
 
 
 def _solve_values(mdp: TabularMDP, r: torch.Tensor, policy: torch.Tensor) -> torch.Tensor:
-    """Solve (I − γ P_π) V = r_π with V = 0 on terminal states.
+    """Solve (I − γ P_π) V = r_π with V = 0 on terminal states, in float64 whatever the
+    MDP's dtype (a float32 table is exact in float64; a float32 solve at γ = 0.99 is only
+    accurate to about 1e-5, relative), the values returned in the MDP's dtype.
 
     One step of iterative refinement estimates the solution's error; a value that is not
     accurate to 1e-6 (relative) is refused rather than returned: the system is singular or
     nearly so, which for a shortest path means a policy that (almost) never terminates.
     """
     zeros = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
-    r_pi = policy_values(mdp, policy, q_backup(mdp, r, zeros))
-    eye = torch.eye(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
-    system = eye - mdp.discount * policy_matrix(mdp, policy)
+    r_pi = policy_values(mdp, policy, q_backup(mdp, r, zeros)).double()
+    eye = torch.eye(mdp.n_states, dtype=torch.float64, device=mdp.device)
+    system = eye - mdp.discount * policy_matrix(mdp, policy).double()
     improper = ValueError(
         "the policy does not reach a terminal state with probability 1 (an improper policy "
         "of a shortest-path problem), or reaches it so slowly from some state that its "
@@ -265,7 +273,7 @@ def _solve_values(mdp: TabularMDP, r: torch.Tensor, policy: torch.Tensor) -> tor
     scale = max(1.0, float(v.abs().max()))
     if not bool(torch.isfinite(correction).all()) or float(correction.abs().max()) > 1e-6 * scale:
         raise improper
-    return v
+    return v.to(mdp.dtype)
 
 
 @torch.no_grad()
@@ -312,9 +320,15 @@ def policy_iteration(
     """Optimal values and policy by policy iteration (evaluation + greedy improvement).
 
     Each round evaluates the current policy (warm-started from the previous values when
-    iterative) and replaces it by the greedy policy of its Q; an action is only changed when
-    another is better by more than tol·max(1, |Q|), so the loop stops when the policy is
-    stable and cannot cycle between equally good actions.
+    iterative) and replaces it by the greedy policy of its Q, until the policy is stable. An
+    action is only changed when another is better by more than a window, so the loop cannot
+    cycle between equally good actions: with exact evaluation the window of
+    :func:`value_iteration`'s ties, tol·(1 − γ)·max(1, |Q|) but at least 8 ε·max(1, |Q|),
+    since an action worse by δ at every step loses δ/(1 − γ) of value (the stable policy is
+    then optimal to tol); with iterative evaluation, whose values are accurate to
+    tol·max(1, |V|), tol·max(1, |Q|), under which the stable policy can be up to about
+    tol·max(1, |V|)/(1 − γ) short of optimal (use ``evaluation="exact"`` near γ = 1). For
+    γ = 1 and finite horizons the window is tol·max(1, |Q|).
 
     Args:
         mdp: the MDP.
@@ -341,6 +355,7 @@ def policy_iteration(
     if mdp.horizon is not None and policy.ndim == 2:
         policy = policy.expand(mdp.horizon, -1, -1)
     actions = policy.argmax(-1)
+    window = _ties(mdp, tol) if mdp.horizon is None and use_exact(mdp, evaluation) else tol
     values = None
     converged = False
     n = 0
@@ -349,7 +364,7 @@ def policy_iteration(
             mdp, r, policy, method=evaluation, tol=tol, max_iters=eval_max_iters, values=values
         )
         values = evaluated.values if mdp.horizon is None else None
-        improved = greedy_policy(evaluated.q_values, tie_tol=tol, current=actions)
+        improved = greedy_policy(evaluated.q_values, tie_tol=window, current=actions)
         new_actions = improved.argmax(-1)
         if bool((new_actions == actions).all()):
             converged = evaluated.converged
