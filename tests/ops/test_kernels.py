@@ -134,34 +134,64 @@ def test_soft_backup_equals_the_bellman_formula(dtype, layout):
         np.testing.assert_allclose(as_numpy(got), expected, rtol=tol, atol=tol)
 
 
+def _anderson_oracle(image, x, previous, d_images, d_residuals, state):
+    """One Anderson step from its definition in float64 NumPy: the least squares solved by
+    lstsq on the differences themselves (not the Gram matrix)."""
+    memory = len(d_images)
+    count, head, best = int(state[0]), int(state[1]), state[2]
+    f = image - x
+    norm = np.linalg.norm(f)
+    if previous is None:
+        return norm, image, (0, 0, min(best, norm)), d_images, d_residuals
+    d_images, d_residuals = d_images.copy(), d_residuals.copy()
+    d_images[head] = image - previous[0]
+    d_residuals[head] = f - previous[1]
+    if norm > 2 * best:
+        return norm, image, (0, 0, best), d_images, d_residuals
+    rows = min(count + 1, memory)
+    coef = np.linalg.lstsq(d_residuals[:rows].T, f, rcond=None)[0]
+    mixed = image - d_images[:rows].T @ coef
+    return norm, mixed, (rows, (head + 1) % memory, min(best, norm)), d_images, d_residuals
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-@pytest.mark.parametrize("with_history", [True, False])
-def test_anderson_pass_equals_its_definition(dtype, with_history, backend, monkeypatch):
-    monkeypatch.setattr(ops, "ANDERSON_MIN_STATES", 0)  # (compiled from 2¹⁴ states on)
-    n, m, head = 10_001, 5, 3  # several chunks, the last one short
+@pytest.mark.parametrize("n", [57, 10_001])  # one call on one thread; a parallel pass
+@pytest.mark.parametrize("case", ["first", "history", "full", "restart", "zero"])
+def test_anderson_step_equals_its_definition(dtype, n, case, backend):
+    memory, count, head = 5, {"full": 5}.get(case, 3), {"full": 1}.get(case, 3)
     gen = torch.Generator().manual_seed(8)
     image, x, image_before, f_before = torch.randn(4, n, generator=gen, dtype=dtype)
-    d_images, d_residuals = torch.randn(2, m, n, generator=gen, dtype=dtype)
-    expected_d_images, expected_d_residuals = d_images.double(), d_residuals.double()
-    residual = torch.empty(n, dtype=dtype)
-    previous = (image_before, f_before) if with_history else None
-    norm, row, rhs = ops.anderson_differences(
-        image, x, previous, residual, d_images, d_residuals, head, 4
+    d_images, d_residuals = torch.randn(2, memory, n, generator=gen, dtype=dtype)
+    if case == "zero":  # no difference at all: the least squares have no scale
+        d_residuals.zero_()
+        f_before = image - x
+    previous = None if case == "first" else (image_before, f_before)
+    rows = d_residuals[:count].double()
+    gram = np.zeros((memory, memory))
+    gram[:count, :count] = (rows @ rows.T).numpy()
+    state = np.array([count, head, 1e-3 if case == "restart" else 1e300])
+    args = [a.double().numpy() for a in (image, x, d_images, d_residuals)]
+    before = None if previous is None else [a.double().numpy() for a in previous]
+    norm_0, mixed_0, state_0, d_images_0, d_residuals_0 = _anderson_oracle(
+        args[0], args[1], before, args[2], args[3], state
     )
-    f = image.double() - x.double()
-    tol = 1e-12 if dtype == torch.float64 else 1e-5
-    torch.testing.assert_close(residual.double(), f, rtol=tol, atol=tol)
-    assert norm == pytest.approx(float(f.norm()), rel=tol)
-    if with_history:
-        expected_d_images[head] = image.double() - image_before.double()
-        expected_d_residuals[head] = f - f_before.double()
-        expected_row = expected_d_residuals[:4] @ expected_d_residuals[head]
-        torch.testing.assert_close(row, expected_row, rtol=tol, atol=tol * n)
-        torch.testing.assert_close(rhs, expected_d_residuals[:4] @ f, rtol=tol, atol=tol * n)
-    else:
-        assert len(row) == len(rhs) == 0
-    torch.testing.assert_close(d_images.double(), expected_d_images, rtol=tol, atol=tol)
-    torch.testing.assert_close(d_residuals.double(), expected_d_residuals, rtol=tol, atol=tol)
+    if case == "zero":
+        mixed_0, state_0 = args[0], (0, 0, norm_0)
+    residual, mixed = torch.empty(n, dtype=dtype), torch.empty(n, dtype=dtype)
+    norm, out = ops.anderson_step(
+        image, x, previous, residual, d_images, d_residuals, gram, mixed, state
+    )
+    tol = 1e-9 if dtype == torch.float64 else 1e-4
+    assert norm == pytest.approx(norm_0, rel=tol)
+    np.testing.assert_allclose(as_numpy(residual), args[0] - args[1], rtol=tol, atol=tol)
+    np.testing.assert_allclose(as_numpy(d_images), d_images_0, rtol=tol, atol=tol)
+    np.testing.assert_allclose(as_numpy(d_residuals), d_residuals_0, rtol=tol, atol=tol)
+    np.testing.assert_allclose(as_numpy(out), mixed_0, rtol=tol, atol=tol)
+    assert (out is image) == (case in ("first", "restart", "zero"))
+    np.testing.assert_allclose(state, state_0, rtol=tol)
+    if case in ("history", "full"):  # the Gram matrix of the rows in use, newest included
+        used = d_residuals[: int(state[0])].double()
+        np.testing.assert_allclose(gram[: len(used), : len(used)], used @ used.T, rtol=tol)
 
 
 @EVERY_BACKEND

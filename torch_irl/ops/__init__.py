@@ -13,7 +13,7 @@ are what the package calls; each asks :func:`use_compiled` once and runs one of 
   and ``finite_occupancy`` (the H-step forward recursion), the forward pass of Algorithm 1
   of Ziebart et al. (2008);
 - ``log_softmax`` and ``log_softmax_backward`` (log π from Q, and its vector-Jacobian
-  product), ``anderson_differences`` (the vector work of an Anderson-accelerated step);
+  product), ``anderson_step`` (the work of an Anderson-accelerated step after its sweep);
 - ``check_policy`` (``TabularMDP.check_policy`` with its row checks in one compiled pass);
 - ``dense_soft_newton``: Newton's method on a small discounted soft Bellman equation in one
   compiled call. It has no torch twin: its definition is the loop of
@@ -30,8 +30,8 @@ The rule (:func:`use_compiled`): an op runs compiled when the compiled backend i
 :func:`backend`), its tensors are CPU tensors of one float dtype (the MDP's, for an op on
 an MDP whose table int32 indices address), autograd need not see it (grad mode off or no
 tensor requiring grad, unless the op is its own autograd Function), and it is large (or
-small) enough where the op says so (:data:`ANDERSON_MIN_STATES`,
-:data:`ROW_KERNEL_MAX_WIDTH`). Otherwise the reference runs.
+small) enough where the op says so (:data:`ROW_KERNEL_MAX_WIDTH`). Otherwise the reference
+runs.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ import os
 from collections.abc import Callable, Iterator
 from typing import Literal
 
+import numpy as np
 import torch
 
 from torch_irl.mdp import PROB_ATOL, TabularMDP
@@ -52,13 +53,12 @@ from torch_irl.ops.compiled.runtime import serial
 from torch_irl.ops.reference import q_values, soft_values
 
 __all__ = [
-    "ANDERSON_MIN_STATES",
     "NEWTON_COMPILED_MAX_STATES",
     "ROW_KERNEL_MAX_WIDTH",
     "Backend",
     "OccupancyStep",
     "active_backend",
-    "anderson_differences",
+    "anderson_step",
     "backend",
     "backward_induction",
     "check_policy",
@@ -80,9 +80,6 @@ __all__ = [
 
 Backend = Literal["reference", "compiled"]
 
-#: Anderson's vector work runs compiled from this many states on; below, the compiled
-#: call's fixed cost exceeds the torch ops' (docs/performance.md).
-ANDERSON_MIN_STATES = 2**14
 #: ``dense_soft_newton`` runs compiled up to this many states: there its LU, written out,
 #: costs less than the Python loop's calls of LAPACK's (a solve on a dense random table:
 #: 0.27 against 0.51 ms at 64 states, 0.63 against 0.68 at 96, 1.18 against 0.92 at 128;
@@ -275,26 +272,26 @@ def log_softmax_backward(
     return reference.log_softmax_backward(log_p, grad, temperature)
 
 
-def anderson_differences(
+def anderson_step(
     image: torch.Tensor,
     x: torch.Tensor,
     previous: tuple[torch.Tensor, torch.Tensor] | None,
     residual: torch.Tensor,
     d_images: torch.Tensor,
     d_residuals: torch.Tensor,
-    head: int,
-    count: int,
-) -> tuple[float, torch.Tensor, torch.Tensor]:
-    """(‖f‖₂, ΔF[:count]·ΔF[head], ΔF[:count]·f) and the newest differences written, for
-    one Anderson step (``reference.anderson_differences``); compiled from
-    :data:`ANDERSON_MIN_STATES` states on."""
-    tensors = [image, x, residual, d_images, d_residuals, *(previous or ())]
-    if use_compiled(*tensors, min_length=ANDERSON_MIN_STATES):
-        return compiled.anderson_differences(
-            image, x, previous, residual, d_images, d_residuals, head, count
+    gram: np.ndarray,
+    mixed: torch.Tensor,
+    state: np.ndarray,
+) -> tuple[float, torch.Tensor]:
+    """(‖f‖₂, the next iterate) of one Anderson-accelerated step after a sweep, its
+    history and ``state`` updated (``reference.anderson_step``)."""
+    tensors = [image, x, residual, d_images, d_residuals, mixed, *(previous or ())]
+    if use_compiled(*tensors):
+        return compiled.anderson_step(
+            image, x, previous, residual, d_images, d_residuals, gram, mixed, state
         )
-    return reference.anderson_differences(
-        image, x, previous, residual, d_images, d_residuals, head, count
+    return reference.anderson_step(
+        image, x, previous, residual, d_images, d_residuals, gram, mixed, state
     )
 
 

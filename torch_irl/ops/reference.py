@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 
 if TYPE_CHECKING:
@@ -27,7 +28,9 @@ if TYPE_CHECKING:
 
 __all__ = [
     "OccupancyOperator",
+    "anderson_coefficients",
     "anderson_differences",
+    "anderson_step",
     "backward_induction",
     "expected_next",
     "finite_occupancy",
@@ -324,3 +327,83 @@ def anderson_differences(
     torch.sub(residual, previous[1], out=d_residuals[head])
     row = (d_residuals[:count] @ d_residuals[head]).double().cpu()
     return norm, row, (d_residuals[:count] @ residual).double().cpu()
+
+
+def anderson_coefficients(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+    """c = argmin ‖f − ΔF c‖₂ from the (n, n) Gram matrix of ΔF and rhs = ΔFᵀ f, float64
+    NumPy, by the normal equations with a relative Tikhonov term 1e-12·max diag (which keeps
+    the solve defined); None where they are ill-conditioned: a scale ≤ 0, an exactly
+    singular system, or a coefficient that is not finite or beyond 1e4 (nearly dependent
+    differences)."""
+    if len(gram) == 0:
+        return np.zeros(0)
+    scale = float(gram.diagonal().max())
+    if not scale > 0:
+        return None
+    try:
+        coef = np.linalg.solve(gram + 1e-12 * scale * np.eye(len(gram)), rhs)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.isfinite(coef).all() or float(np.abs(coef).max()) > 1e4:
+        return None
+    return coef
+
+
+def anderson_step(
+    image: torch.Tensor,
+    x: torch.Tensor,
+    previous: tuple[torch.Tensor, torch.Tensor] | None,
+    residual: torch.Tensor,
+    d_images: torch.Tensor,
+    d_residuals: torch.Tensor,
+    gram: np.ndarray,
+    mixed: torch.Tensor,
+    state: np.ndarray,
+) -> tuple[float, torch.Tensor]:
+    """One step of Anderson acceleration (type II, Walker & Ni 2011;
+    ``torch_irl.planning.anderson``) after a sweep ``image`` = T(x): the residual
+    f = image − x into ``residual``; with ``previous`` = (T(x), f) of the step before, the
+    newest differences into the ring buffers (:func:`anderson_differences`) and the Gram
+    matrix of ``d_residuals`` updated; then the next iterate T(x) − ΔGᵀc, c from
+    :func:`anderson_coefficients`, into ``mixed``.
+
+    The safeguards: where ‖f‖₂ exceeds twice its smallest value so far, or the least
+    squares are ill-conditioned, the history is cleared and the step is plain (T(x)).
+
+    Args:
+        image, x: (S,) T(x) and x.
+        previous: (T(x), f) of the step before, or None (the first step: the history
+            starts empty).
+        residual: (S,) output buffer for f.
+        d_images, d_residuals: (m, S) ring buffers of the differences of T(x) and of f.
+        gram: (m, m) float64 NumPy Gram matrix of the rows of ``d_residuals`` in use,
+            updated.
+        mixed: (S,) output buffer for the mixed iterate.
+        state: float64 NumPy [rows in use, the next row to write, the smallest ‖f‖₂ so
+            far] (start at [0, 0, inf]), updated.
+
+    Returns:
+        (‖f‖₂, the next iterate: ``mixed``, or ``image`` for a plain step).
+    """
+    memory = len(d_images)
+    count, head, best = int(state[0]), int(state[1]), float(state[2])
+    if previous is None:  # (a first step starts a history)
+        count = head = 0
+    rows = 0 if previous is None else min(count + 1, memory)  # the history with this step
+    norm, row, rhs = anderson_differences(
+        image, x, previous, residual, d_images, d_residuals, head, rows
+    )
+    if norm > 2 * best:  # the mixing went astray: restart from a plain step
+        count = head = 0
+    elif rows:
+        count = rows
+        gram[head, :count] = row.numpy()
+        gram[:count, head] = gram[head, :count]
+        head = (head + 1) % memory
+    coef = anderson_coefficients(gram[:count, :count], rhs.numpy()[:count]) if count else None
+    if coef is None:  # no history, or nearly dependent differences: a plain step
+        state[:] = 0, 0, min(best, norm)
+        return norm, image
+    state[:] = count, head, min(best, norm)
+    weights = torch.from_numpy(coef).to(image.device, image.dtype)
+    return norm, torch.addmv(image, d_images[:count].T, weights, alpha=-1, out=mixed)

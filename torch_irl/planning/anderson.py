@@ -21,9 +21,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
 import torch
 
-from torch_irl.ops import anderson_differences
+from torch_irl.ops import anderson_step
 from torch_irl.planning.bellman import Stopping
 
 __all__ = ["ANDERSON_MEMORY", "fixed_point"]
@@ -71,10 +72,9 @@ def fixed_point(
     residuals = [torch.empty_like(x) for _ in range(2)]
     d_images = torch.empty(memory, *x.shape, dtype=x.dtype, device=x.device)
     d_residuals = torch.empty_like(d_images)
-    gram = torch.zeros(memory, memory, dtype=torch.float64)
+    gram = np.zeros((memory, memory))  # (the m × m least squares in float64 NumPy)
+    state = np.array([0.0, 0.0, np.inf])  # rows in use, the next row, the smallest ‖f‖₂
     mixed = torch.empty_like(x)
-    count = head = 0  # rows of the ring buffers in use, and the next one to write
-    best = float("inf")
     image, n = x, 0
     previous: tuple[torch.Tensor, torch.Tensor] | None = None  # (T(x_{k−1}), f_{k−1})
     for n in range(1, max_iters + 1):
@@ -82,44 +82,8 @@ def fixed_point(
         if rule.observe(delta, size):
             break
         residual = residuals[n % 2]
-        rows = 0 if previous is None else min(count + 1, memory)  # the history with this step
-        norm, row, rhs = anderson_differences(
-            image, x, previous, residual, d_images, d_residuals, head, rows
+        _, x = anderson_step(
+            image, x, previous, residual, d_images, d_residuals, gram, mixed, state
         )
-        if norm > 2 * best:  # the mixing went astray: restart from a plain step
-            count = head = 0
-            previous = None
-            rhs = rhs[:0]
-        elif rows:
-            count = rows
-            gram[head, :count] = row
-            gram[:count, head] = row
-            head = (head + 1) % memory
-        best = min(best, norm)
         previous = (image, residual)
-        coef = _coefficients(gram[:count, :count], rhs)
-        if coef is None:  # nearly dependent differences: start the history again
-            count = head = 0
-            x = image
-        else:
-            x = torch.addmv(
-                image, d_images[:count].T, coef.to(x.device, x.dtype), alpha=-1, out=mixed
-            )
     return image, n
-
-
-def _coefficients(gram: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor | None:
-    """c = argmin ‖f − ΔF c‖₂ from the Gram matrix of ΔF and rhs = ΔFᵀ f (empty for no
-    history), or None when ill-conditioned."""
-    if len(gram) == 0:
-        return torch.zeros(0, dtype=torch.float64)
-    scale = float(gram.diagonal().max())
-    if not scale > 0:
-        return None
-    # A relative Tikhonov term keeps the m × m solve well defined; a huge coefficient means
-    # the differences are nearly dependent.
-    eye = torch.eye(len(gram), dtype=gram.dtype)
-    coef = torch.linalg.solve(gram + 1e-12 * scale * eye, rhs)
-    if not bool(torch.isfinite(coef).all()) or float(coef.abs().max()) > 1e4:
-        return None
-    return coef

@@ -38,7 +38,7 @@ __all__ = [
     "LinearMaxEntCall",
     "LinearMaxEntStep",
     "OccupancyOperator",
-    "anderson_differences",
+    "anderson_step",
     "available",
     "backward_induction",
     "dense_soft_newton",
@@ -263,23 +263,27 @@ def log_softmax_backward(
     return out.reshape(log_p.shape)
 
 
-def anderson_differences(
+def anderson_step(
     image: torch.Tensor,
     x: torch.Tensor,
     previous: tuple[torch.Tensor, torch.Tensor] | None,
     residual: torch.Tensor,
     d_images: torch.Tensor,
     d_residuals: torch.Tensor,
-    head: int,
-    count: int,
-) -> tuple[float, torch.Tensor, torch.Tensor]:
-    """The vector work of one step of Anderson acceleration in one pass over each chunk of
-    states, as ``reference.anderson_differences`` (sums in float64)."""
+    gram: np.ndarray,
+    mixed: torch.Tensor,
+    state: np.ndarray,
+) -> tuple[float, torch.Tensor]:
+    """One step of Anderson acceleration, as ``reference.anderson_step``: in one call on one
+    thread where the history is small (:func:`serial` of its m·S entries); else the vector
+    work in one parallel pass over each chunk of states (sums in float64), the small solve
+    compiled, and the mix one ``torch.addmv``."""
+    n, memory = len(image), len(d_images)
     before = np.zeros(0, as_numpy(image).dtype)
     image_before, f_before = (before, before) if previous is None else map(as_numpy, previous)
-    set_threads(image.numel())
-    norm, row, rhs = kernels._anderson_differences(
-        chunk_size(len(image)),
+    if previous is None:  # (a first step starts a history)
+        state[0] = state[1] = 0.0
+    vectors = (
         as_numpy(image),
         as_numpy(x),
         image_before,
@@ -287,10 +291,19 @@ def anderson_differences(
         residual.numpy(),
         d_images.numpy(),
         d_residuals.numpy(),
-        head,
-        count if previous is not None else 0,
     )
-    return float(norm), torch.from_numpy(row), torch.from_numpy(rhs)
+    if serial(n * memory):
+        norm, used = kernels._anderson_step(*vectors, gram, mixed.numpy(), state, previous is None)
+        return float(norm), mixed if used else image
+    rows = 0 if previous is None else min(int(state[0]) + 1, memory)
+    set_threads(n)
+    norm, row, rhs = kernels._anderson_differences(chunk_size(n), *vectors, int(state[1]), rows)
+    coef = np.empty(memory)
+    used = kernels._anderson_coefficients(gram, row, rhs, norm, rows, state, coef)
+    if not used:
+        return float(norm), image
+    weights = torch.from_numpy(coef[:used]).to(image.dtype)
+    return float(norm), torch.addmv(image, d_images[:used].T, weights, alpha=-1, out=mixed)
 
 
 @dataclass(frozen=True)

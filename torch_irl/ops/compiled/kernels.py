@@ -31,6 +31,7 @@ docs/development.md). Defined only where Numba is installed.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -560,6 +561,51 @@ if numba is not None:
                 for a in range(width):
                     out[i, a] = (g[i, a] - e[j + a] * total) * inv_tau
 
+    @_serial
+    def _anderson_pass(
+        image: Any,
+        x: Any,
+        previous_image: Any,
+        previous_residual: Any,
+        residual: Any,
+        d_images: Any,
+        d_residuals: Any,
+        head: Any,
+        count: Any,
+        lo: Any,
+        hi: Any,
+        row: Any,
+        rhs: Any,
+    ) -> Any:  # pragma: no cover
+        # States lo..hi of an Anderson step's vector work: residual = image − x; for
+        # count > 0 also the newest differences, in row head, and the dot products of the
+        # first count rows of d_residuals with the newest row and with the residual, into
+        # row and rhs; the sum of the squares of the residual. Sums in float64. The loops
+        # index 1-D slices: indexing the (m, S) arrays by row and column in the loops made
+        # the pass twice as slow.
+        f, new_image, old = residual[lo:hi], image[lo:hi], x[lo:hi]
+        total = 0.0
+        for i in range(hi - lo):
+            step = new_image[i] - old[i]
+            f[i] = step
+            total += step * step
+        if count > 0:
+            d_image, d_new = d_images[head, lo:hi], d_residuals[head, lo:hi]
+            image_before, f_before = previous_image[lo:hi], previous_residual[lo:hi]
+            for i in range(hi - lo):
+                d_image[i] = new_image[i] - image_before[i]
+                d_new[i] = f[i] - f_before[i]
+            for j in range(count):
+                d = d_residuals[j, lo:hi]
+                dot_new = 0.0
+                dot_residual = 0.0
+                for i in range(hi - lo):
+                    dot_new += d[i] * d_new[i]
+                    dot_residual += d[i] * f[i]
+                row[j] = dot_new
+                rhs[j] = dot_residual
+        return total
+
     @_jit
     def _anderson_differences(
         chunk: Any,
@@ -573,11 +619,9 @@ if numba is not None:
         head: Any,
         count: Any,
     ) -> Any:  # pragma: no cover
-        # residual = image − x; for count > 0 also the newest differences, in row head,
-        # and the dot products of the first count rows of d_residuals with the newest row
-        # and with the residual; each chunk's part of the vectors stays in the cache
-        # between its loops. Sums in float64. The loops index 1-D slices: indexing the
-        # (m, S) arrays by row and column in the loops made the pass twice as slow.
+        # _anderson_pass over each chunk of states in parallel (each chunk's part of the
+        # vectors stays in the cache between its loops): (‖f‖₂, the dot products of the
+        # first count rows of d_residuals with the newest row and with the residual).
         n = image.shape[0]
         n_chunks = (n + chunk - 1) // chunk
         squares = np.zeros(n_chunks)
@@ -585,29 +629,132 @@ if numba is not None:
         rhs = np.zeros((n_chunks, count))
         for c in prange(n_chunks):
             lo, hi = c * chunk, min(n, (c + 1) * chunk)
-            f, new_image, old = residual[lo:hi], image[lo:hi], x[lo:hi]
-            total = 0.0
-            for i in range(hi - lo):
-                step = new_image[i] - old[i]
-                f[i] = step
-                total += step * step
-            squares[c] = total
-            if count > 0:
-                d_image, d_new = d_images[head, lo:hi], d_residuals[head, lo:hi]
-                image_before, f_before = previous_image[lo:hi], previous_residual[lo:hi]
-                for i in range(hi - lo):
-                    d_image[i] = new_image[i] - image_before[i]
-                    d_new[i] = f[i] - f_before[i]
-                for j in range(count):
-                    d = d_residuals[j, lo:hi]
-                    dot_new = 0.0
-                    dot_residual = 0.0
-                    for i in range(hi - lo):
-                        dot_new += d[i] * d_new[i]
-                        dot_residual += d[i] * f[i]
-                    row[c, j] = dot_new
-                    rhs[c, j] = dot_residual
+            squares[c] = _anderson_pass(
+                image,
+                x,
+                previous_image,
+                previous_residual,
+                residual,
+                d_images,
+                d_residuals,
+                head,
+                count,
+                lo,
+                hi,
+                row[c],
+                rhs[c],
+            )
         return np.sqrt(squares.sum()), row.sum(axis=0), rhs.sum(axis=0)
+
+    @_serial
+    def _anderson_coefficients(
+        gram: Any, row: Any, rhs: Any, norm: Any, rows: Any, state: Any, coef: Any
+    ) -> Any:  # pragma: no cover
+        # The small part of an Anderson step, as reference.anderson_step: the restart
+        # test, the Gram matrix's newest row and column (row: the dot products of the rows
+        # in use with the newest), state = [count, head, best] updated, and c (into coef)
+        # from the regularised normal equations by Gaussian elimination with partial
+        # pivoting (LAPACK's getrf and getrs for a matrix this small, as NumPy's solve);
+        # the rows c has (0: a plain step).
+        memory = gram.shape[0]
+        count, head, best = int(state[0]), int(state[1]), state[2]
+        if norm > 2 * best:
+            count = head = 0
+        elif rows > 0:
+            count = rows
+            for j in range(count):
+                gram[head, j] = row[j]
+                gram[j, head] = row[j]
+            head = (head + 1) % memory
+        state[2] = min(best, norm)
+        state[0], state[1] = 0.0, 0.0
+        if count == 0:
+            return 0
+        scale = gram[0, 0]
+        for j in range(1, count):
+            scale = max(scale, gram[j, j])
+        if not scale > 0:
+            return 0
+        a = np.empty((count, count))
+        for i in range(count):
+            for j in range(count):
+                a[i, j] = gram[i, j]
+            a[i, i] += 1e-12 * scale
+            coef[i] = rhs[i]
+        for k in range(count):
+            p = k
+            for i in range(k + 1, count):
+                if abs(a[i, k]) > abs(a[p, k]):
+                    p = i
+            if a[p, k] == 0.0:
+                return 0
+            if p != k:
+                for j in range(count):
+                    a[k, j], a[p, j] = a[p, j], a[k, j]
+                coef[k], coef[p] = coef[p], coef[k]
+            for i in range(k + 1, count):
+                factor = a[i, k] / a[k, k]
+                for j in range(k + 1, count):
+                    a[i, j] -= factor * a[k, j]
+                coef[i] -= factor * coef[k]
+        for i in range(count - 1, -1, -1):
+            acc = coef[i]
+            for j in range(i + 1, count):
+                acc -= a[i, j] * coef[j]
+            coef[i] = acc / a[i, i]
+        for i in range(count):
+            if not (math.isfinite(coef[i]) and abs(coef[i]) <= 1e4):
+                return 0
+        state[0], state[1] = float(count), float(head)
+        return count
+
+    @_serial
+    def _anderson_step(
+        image: Any,
+        x: Any,
+        previous_image: Any,
+        previous_residual: Any,
+        residual: Any,
+        d_images: Any,
+        d_residuals: Any,
+        gram: Any,
+        mixed: Any,
+        state: Any,
+        first: Any,
+    ) -> Any:  # pragma: no cover
+        # One Anderson step on one thread for a small S (reference.anderson_step): the
+        # differences and dot products (_anderson_pass over all states), then
+        # _anderson_coefficients and the mix into ``mixed``. Returns (‖f‖₂, the rows
+        # mixed: 0 for a plain step, whose iterate is image).
+        n, memory = image.shape[0], d_images.shape[0]
+        count, head = int(state[0]), int(state[1])
+        rows = 0 if first else min(count + 1, memory)
+        row = np.zeros(memory)
+        rhs = np.zeros(memory)
+        total = _anderson_pass(
+            image,
+            x,
+            previous_image,
+            previous_residual,
+            residual,
+            d_images,
+            d_residuals,
+            head,
+            rows,
+            0,
+            n,
+            row,
+            rhs,
+        )
+        norm = np.sqrt(total)
+        coef = np.empty(memory)
+        used = _anderson_coefficients(gram, row, rhs, norm, rows, state, coef)
+        for i in range(n if used else 0):
+            acc = 0.0
+            for j in range(used):
+                acc += d_images[j, i] * coef[j]
+            mixed[i] = image[i] - acc
+        return norm, used
 
     @_jit
     def _valid_policy_rows(
