@@ -424,6 +424,36 @@ def test_sweeps_that_run_out_of_max_iters_say_so():
         assert not soft.converged
 
 
+def test_planner_warnings_point_at_the_line_that_called_the_planner(monkeypatch):
+    # However deep the planner's warning is raised (through torch's no_grad and autograd
+    # wrappers, the fixed-point loop, the stopping rule), it names the caller's line; the
+    # resolution warning named torch's no_grad wrapper before.
+    from torch_irl import soft_value_iteration
+    from torch_irl.envs import random_mdp
+    from torch_irl.planning import exact as planners
+
+    monkeypatch.setattr(planners, "CHECK_FIRST_SWEEP", 10**9)  # (the sweeps alone)
+    gen = torch.Generator().manual_seed(0)
+    world = random_mdp(50, 4, 3, discount=0.99, generator=gen, dtype=torch.float32)
+    mdp, r = world.mdp, world.true_reward
+    policy = torch.nn.functional.one_hot(torch.zeros(50, dtype=torch.int64), 4).float()
+    calls = [
+        ("resolution", lambda: value_iteration(mdp, r, max_iters=100_000)),
+        ("max_iters = 10", lambda: value_iteration(mdp, r, max_iters=10)),
+        (
+            "max_iters = 10",
+            lambda: policy_evaluation(mdp, r, policy, method="iterative", max_iters=10),
+        ),
+        ("max_iters = 5", lambda: soft_value_iteration(mdp, r, max_iters=5, solver="sweeps")),
+    ]
+    for match, call in calls:
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            call()
+        (w,) = [w for w in said if issubclass(w.category, PlanningWarning)]
+        assert match in str(w.message) and w.filename == __file__, (w.filename, w.message)
+
+
 def test_shortest_path_iterations_estimate_their_rate():
     from torch_irl import policy_evaluation, value_iteration
     from torch_irl.envs import drone_world

@@ -10,6 +10,8 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import itertools
+import os
+import sys
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -59,15 +61,28 @@ def planning_warnings() -> Iterator[list[str]]:
         _COLLECTING.reset(token)
 
 
-def planning_warning(message: str, *, stacklevel: int) -> None:
-    """Warn ``message`` as a :class:`PlanningWarning`, or collect it where
-    :func:`planning_warnings` is open (``stacklevel`` as for ``warnings.warn``, counted from
-    the caller of this function)."""
+#: The folders of the frames a planner's warning passes over: this package's and torch's
+#: (whose ``no_grad`` and autograd wrap the planners).
+_INTERNAL = tuple(
+    os.path.dirname(os.path.abspath(module.__file__)) + os.sep
+    for module in (sys.modules["torch_irl.mdp"], torch)
+    if module.__file__ is not None
+)
+
+
+def planning_warning(message: str) -> None:
+    """Warn ``message`` as a :class:`PlanningWarning` at the first frame outside torch_irl
+    and torch (the line that called the planner, however deep the call), or collect it
+    where :func:`planning_warnings` is open."""
     said = _COLLECTING.get()
-    if said is None:
-        warnings.warn(message, PlanningWarning, stacklevel=stacklevel + 1)
-    elif message not in said:
-        said.append(message)
+    if said is not None:
+        if message not in said:
+            said.append(message)
+        return
+    frame, level = sys._getframe(1), 2
+    while frame.f_back is not None and frame.f_code.co_filename.startswith(_INTERNAL):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, PlanningWarning, stacklevel=level)
 
 
 @dataclass(frozen=True)
@@ -195,12 +210,10 @@ class Stopping:
         self._stalled = self._stalled + 1 if delta <= 8 * self.eps * scale else 0
         if self._stalled < self.patience:
             return False
-        self.warn_resolution(delta, scale, rho, stacklevel=5)
+        self.warn_resolution(delta, scale, rho)
         return self._set(False)
 
-    def warn_resolution(
-        self, delta: float, scale: float, rho: float | None, *, stacklevel: int = 4
-    ) -> None:
+    def warn_resolution(self, delta: float, scale: float, rho: float | None) -> None:
         """The warning of a solve stopped at the dtype's resolution (by :meth:`observe`, or
         by a compiled loop that applies this rule itself), at the step norm ``delta`` of
         iterates of size ``scale`` (≥ 1) and contraction ``rho``."""
@@ -213,11 +226,10 @@ class Stopping:
             f"{self.tol:g}{reached}: at a contraction of {rho if rho is not None else 1:.6g} "
             f"the rule needs steps below tol·(1 − ρ)/ρ of the values, finer than "
             f"{self.dtype} resolves ({self.eps:.1e}); use "
-            f"{'float64 or ' if self.dtype == 'float32' else ''}a larger tol",
-            stacklevel=stacklevel,
+            f"{'float64 or ' if self.dtype == 'float32' else ''}a larger tol"
         )
 
-    def warn_out_of_iters(self, max_iters: int, hint: str, *, stacklevel: int = 4) -> None:
+    def warn_out_of_iters(self, max_iters: int, hint: str) -> None:
         """The warning of an iteration that ran ``max_iters`` steps short of the rule (its
         result says ``converged`` False); ``hint`` says what would meet it for γ < 1. At
         γ = 1 the values may be unbounded instead, and the warning says so."""
@@ -230,8 +242,7 @@ class Stopping:
             hint += ")"
         planning_warning(
             f"{self.what}: max_iters = {max_iters} reached short of tol = {self.tol:g} at "
-            f"γ = {self.discount:g}; the result is not converged ({hint}",
-            stacklevel=stacklevel,
+            f"γ = {self.discount:g}; the result is not converged ({hint}"
         )
 
     def _rate(self) -> float | None:

@@ -409,7 +409,7 @@ def _compiled_solution(mdp: TabularMDP, fast: ops.DenseNewton, rule: Stopping) -
     """The :class:`NewtonSolution` of ``ops.dense_soft_newton``'s loop (the warning of a
     solve stopped at the resolution is the rule's)."""
     if fast.status == "stalled":
-        rule.warn_resolution(fast.delta, max(1.0, fast.size), mdp.discount, stacklevel=5)
+        rule.warn_resolution(fast.delta, max(1.0, fast.size), mdp.discount)
     failed = fast.status == "failed"
     system = None
     if fast.lu is not None and fast.pivots is not None:

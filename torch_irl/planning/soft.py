@@ -248,8 +248,7 @@ def _fixed_point_backward(
         ctx.info.update(adjoint=u, adjoint_iters=n)
         if not converged and n == ctx.max_iters:  # (stalled at rounding: warned already)
             planning_warning(
-                f"soft value iteration: the adjoint solve did not converge in {n} sweeps",
-                stacklevel=2,
+                f"soft value iteration: the adjoint solve did not converge in {n} sweeps"
             )
     grad_r = pi * u[:, None] if grad_q is None else grad_q + pi * u[:, None]
     return grad_r, *(None,) * 8
@@ -421,9 +420,7 @@ def soft_value_iteration(
             )
         if not converged and n >= max_iters:  # (short of it: stalled at rounding, warned)
             hint = "raise max_iters" + (", or use solver='newton'" if chosen != "newton" else "")
-            Stopping(mdp, tol, what="soft value iteration").warn_out_of_iters(
-                max_iters, hint, stacklevel=3
-            )
+            Stopping(mdp, tol, what="soft value iteration").warn_out_of_iters(max_iters, hint)
     return PlanningResult.from_log_policy(v, q, log_policy, n_iters=n, converged=converged)
 
 
