@@ -526,3 +526,27 @@ def test_a_table_whose_memory_moves_gets_a_new_layout():
     with ops.backend("reference"):
         slow = soft_value_iteration(mdp, reward, solver="sweeps")
     torch.testing.assert_close(fast.values, slow.values, rtol=1e-9, atol=1e-9)
+
+
+def test_log_sum_exp_equals_a_float64_oracle_with_infinities_and_its_gradient():
+    # The shifted sum against log Σ exp in NumPy's extended precision (np.longdouble), on
+    # rows with a −inf entry, all −inf, a +inf entry and a large spread; gradcheck for the
+    # softmax derivative.
+    x = torch.tensor(
+        [
+            [0.5, -1.0, 2.0, 3.0],
+            [-np.inf, 1.0, 1.0, -2.0],
+            [-np.inf, -np.inf, -np.inf, -np.inf],
+            [np.inf, 0.0, 1.0, 2.0],
+            [700.0, -700.0, 699.0, 0.0],
+        ],
+        dtype=torch.float64,
+    )
+    wide = x.numpy().astype(np.longdouble)
+    with np.errstate(divide="ignore"):  # (log 0 = −inf for the row of −inf)
+        expected = np.log(np.exp(wide).sum(-1)).astype(np.float64)
+    np.testing.assert_allclose(ops.log_sum_exp(x).numpy(), expected, rtol=1e-15)
+    finite = torch.randn(6, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    assert torch.autograd.gradcheck(ops.log_sum_exp, (finite.requires_grad_(),))
+    batched = torch.randn(2, 3, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(4))
+    torch.testing.assert_close(ops.log_sum_exp(batched), torch.logsumexp(batched, dim=-1))

@@ -217,7 +217,7 @@ def _goal_distance(outcome: torch.Tensor, goal: torch.Tensor, dtype: torch.dtype
     inf = outcome.shape[0] + 1
     d = torch.where(goal, 0, inf)
     while True:
-        nearer = torch.minimum(d, 1 + d[outcome].min(-1).values)
+        nearer = torch.minimum(d, 1 + d[outcome].amin(-1))
         if torch.equal(nearer, d):
             break
         d = nearer

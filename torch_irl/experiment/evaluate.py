@@ -299,7 +299,7 @@ def pictures(setup: Setup, result: TrainerResult) -> dict[str, np.ndarray]:
     def per_state(r: torch.Tensor) -> torch.Tensor:
         if r.ndim == 1:
             return r
-        return r.masked_fill(~world.mdp.allowed, float("-inf")).max(-1).values
+        return r.masked_fill(~world.mdp.allowed, float("-inf")).amax(-1)
 
     demos = rollout(
         world.mdp,

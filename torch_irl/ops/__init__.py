@@ -50,7 +50,7 @@ from torch_irl.ops import compiled, reference
 from torch_irl.ops.compiled import DenseNewton, LinearMaxEntCall, LinearMaxEntStep
 from torch_irl.ops.compiled.layout import fits
 from torch_irl.ops.compiled.runtime import serial
-from torch_irl.ops.reference import q_values, soft_values
+from torch_irl.ops.reference import log_sum_exp, q_values, soft_values
 
 __all__ = [
     "NEWTON_COMPILED_MAX_STATES",
@@ -69,6 +69,7 @@ __all__ = [
     "linear_maxent_step",
     "log_softmax",
     "log_softmax_backward",
+    "log_sum_exp",
     "occupancy_operator",
     "push",
     "q_backup",

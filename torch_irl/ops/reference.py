@@ -36,6 +36,7 @@ __all__ = [
     "finite_occupancy",
     "log_softmax",
     "log_softmax_backward",
+    "log_sum_exp",
     "push",
     "q_backup",
     "q_values",
@@ -107,6 +108,18 @@ def q_backup(mdp: TabularMDP, reward: torch.Tensor, next_values: torch.Tensor) -
     return q_values(mdp, reward, expected_next(mdp, next_values))
 
 
+def log_sum_exp(x: torch.Tensor) -> torch.Tensor:
+    """log Σ exp(x) over the last axis, as ``torch.logsumexp(x, dim=-1)`` (shifted by the
+    detached row maximum, a finite one; −inf for a row of −inf, +inf for a row with +inf),
+    differentiable. (On a busy machine torch 2.13's ``logsumexp`` and ``max``/``min`` over
+    a dimension took milliseconds a call even for a few elements, as a parallel region
+    waiting for its other thread would: 8 ms for a (560, 5) tensor, where ``amax`` took
+    7 µs in the same process.)"""
+    top = x.detach().amax(dim=-1, keepdim=True)
+    top = torch.where(torch.isfinite(top), top, torch.zeros_like(top))
+    return top.squeeze(-1) + torch.log(torch.exp(x - top).sum(dim=-1))
+
+
 def soft_values(mdp: TabularMDP, q: torch.Tensor, temperature: float) -> torch.Tensor:
     """V = τ log Σ_a exp(Q/τ), 0 on terminal states.
 
@@ -118,7 +131,7 @@ def soft_values(mdp: TabularMDP, q: torch.Tensor, temperature: float) -> torch.T
     Returns:
         (..., S) values.
     """
-    values = temperature * torch.logsumexp(q / temperature, dim=-1)
+    values = temperature * log_sum_exp(q / temperature)
     if mdp.has_terminal:
         values = torch.where(mdp.terminal, torch.zeros_like(values), values)
     return values

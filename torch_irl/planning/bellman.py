@@ -263,7 +263,7 @@ class Stopping:
 
 def hard_values(mdp: TabularMDP, q: torch.Tensor) -> torch.Tensor:
     """V = max_a Q (0 on terminal states)."""
-    values = q.max(dim=-1).values
+    values = q.amax(dim=-1)  # (not max(dim=-1): see ops.reference.log_sum_exp)
     return torch.where(mdp.terminal, torch.zeros_like(values), values)
 
 
@@ -284,7 +284,7 @@ def greedy_policy(
     Returns:
         (..., S, A) one-hot policy in q's dtype.
     """
-    best = q.max(dim=-1, keepdim=True).values
+    best = q.amax(dim=-1, keepdim=True)
     near = q >= best - tie_tol * best.abs().clamp(min=1.0)
     actions = near.to(torch.int8).argmax(dim=-1)  # first True
     if current is not None:

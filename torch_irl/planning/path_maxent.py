@@ -27,7 +27,7 @@ from __future__ import annotations
 import torch
 
 from torch_irl.mdp import TabularMDP
-from torch_irl.ops import soft_values
+from torch_irl.ops import log_sum_exp, soft_values
 from torch_irl.planning.bellman import PlanningResult
 
 __all__ = ["check_path_mdp", "path_maxent"]
@@ -85,7 +85,7 @@ def path_maxent(
     for _ in range(horizon):
         # τ log Σ_k P_k exp(V(s'_k)/τ); a row without successors (disallowed, terminal) is −inf
         # and is overwritten below.
-        optimistic = tau * torch.logsumexp(log_prob + v[mdp.next_state] / tau, dim=-1)
+        optimistic = tau * log_sum_exp(log_prob + v[mdp.next_state] / tau)
         q = r + optimistic
         if mdp.has_terminal:
             q = torch.where(mdp.terminal[:, None], torch.zeros_like(q), q)
