@@ -338,6 +338,37 @@ def test_policy_iteration_with_exact_evaluation_takes_an_advantage_below_tol():
     np.testing.assert_allclose(as_numpy(res.values), [(1 + delta) / (1 - gamma)], rtol=1e-12)
 
 
+def test_policy_iteration_stops_where_a_change_gains_nothing_beyond_rounding():
+    # A constant reward makes every policy optimal, V = 1/(1 − γ) by hand; near γ = 1 the
+    # solves' rounding, about ε/(1 − γ) of the values, looked like advantages of up to
+    # 1e-11 above the tie window, and ties swapped for 9 rounds here (317 on a 40 × 40 grid
+    # at 0.999999).
+    from torch_irl.envs import gridworld
+
+    gamma = 0.9999
+    world = gridworld(30, slip=0.1, discount=gamma, goal_terminal=False)
+    reward = torch.ones(world.mdp.n_states, dtype=torch.float64)
+    res = policy_iteration(world.mdp, reward, evaluation="exact")
+    assert res.converged and res.n_iters <= 2
+    np.testing.assert_allclose(as_numpy(res.values), 1 / (1 - gamma), rtol=1e-10)
+
+
+@pytest.mark.parametrize(("gamma", "delta"), [(0.999, 5e-4), (0.9999, 5e-3)])
+def test_float32_policy_iteration_takes_an_advantage_below_float32_ties(gamma, delta):
+    # One state, loops paying 1 and 1 + δ: the second is worth δ/(1 − γ) more (5e-4 of the
+    # values, 50 tol), but in one step δ lies within float32's tie floor of 8 ε·|Q|; the
+    # rounds run in float64.
+    P = torch.ones(1, 2, 1, dtype=torch.float32)
+    mdp = TabularMDP.from_dense(P, torch.ones(1, dtype=torch.float32), discount=gamma)
+    reward = torch.tensor([[1.0, 1.0 + delta]], dtype=torch.float32)
+    first = torch.tensor([[1.0, 0.0]])
+    res = policy_iteration(mdp, reward, policy=first, evaluation="exact")
+    assert res.converged and res.policy[0].tolist() == [0.0, 1.0]
+    assert res.values.dtype == torch.float32
+    exact = float(reward[0, 1]) / (1 - gamma)  # (the float32 reward, by hand)
+    np.testing.assert_allclose(as_numpy(res.values), [exact], rtol=1e-6)
+
+
 def test_float32_exact_evaluation_is_solved_in_float64():
     # In float32 at γ = 0.99 a float32 solve is accurate to about 1e-5 of the values: its
     # refinement step refused it as a policy that never terminates (in a discounted MDP
@@ -371,6 +402,11 @@ def test_float32_value_iteration_near_a_discount_of_1_finishes_by_policy_iterati
         warnings.simplefilter("error", PlanningWarning)
         res = value_iteration(mdp, world.true_reward)
     assert res.converged and res.n_iters == 256 and res.values.dtype == torch.float32
+    # A tol finer than float32's rounding of the values is left to the sweeps, which stop
+    # at float32's resolution and say so.
+    with pytest.warns(PlanningWarning, match="stopped at float32's resolution"):
+        fine = value_iteration(mdp, world.true_reward, tol=1e-7)
+    assert not fine.converged
     P = mdp.to_dense().numpy().astype(np.float64)  # (S, A, S), no terminal state
     r = as_numpy(mdp.check_reward(world.true_reward)).astype(np.float64)
     S = mdp.n_states

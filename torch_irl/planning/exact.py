@@ -112,7 +112,10 @@ def value_iteration(
 
     v = initial_values(mdp, values)
     rule = Stopping(mdp, tol, what="value iteration")
-    check = mdp.discount < 1 and use_exact(mdp, "auto")
+    # The check's values are rounded to the MDP's dtype: they meet tol less that rounding
+    # (a float32 MDP's tol below its ε is left to the sweeps, which say where they stop).
+    check_tol = tol if mdp.dtype == torch.float64 else tol - torch.finfo(mdp.dtype).eps
+    check = mdp.discount < 1 and use_exact(mdp, "auto") and check_tol > 0
     next_check = CHECK_FIRST_SWEEP
     n = 0
     for n in range(1, max_iters + 1):
@@ -124,7 +127,7 @@ def value_iteration(
             break
         if check and n == next_check:
             next_check *= 2
-            checked = _checked_greedy(mdp, r, q, tol)
+            checked = _checked_greedy(mdp, r, q, check_tol)
             if checked is not None:
                 v, rule.converged = checked, True
                 break
@@ -161,7 +164,7 @@ def _checked_greedy(
     not meet the rule that its values meet."""
     # (Strictly greedy: an improvement ignored within a tie window would be left undone,
     # and the rule, which asks for steps below tol·(1 − γ)/γ, never met.)
-    wide = mdp if mdp.dtype == torch.float64 else mdp.to(dtype=torch.float64)
+    wide = _wide(mdp)
     r = r.to(torch.float64)
     policy = greedy_policy(q.to(torch.float64))
     for _ in range(CHECK_ROUNDS):
@@ -254,10 +257,12 @@ def _solve_values(mdp: TabularMDP, r: torch.Tensor, policy: torch.Tensor) -> tor
     accurate to 1e-6 (relative) is refused rather than returned: the system is singular or
     nearly so, which for a shortest path means a policy that (almost) never terminates.
     """
-    zeros = torch.zeros(mdp.n_states, dtype=mdp.dtype, device=mdp.device)
-    r_pi = policy_values(mdp, policy, q_backup(mdp, r, zeros)).double()
+    dtype, mdp = mdp.dtype, _wide(mdp)
+    r, policy = r.to(torch.float64), policy.to(torch.float64)
+    zeros = torch.zeros(mdp.n_states, dtype=torch.float64, device=mdp.device)
+    r_pi = policy_values(mdp, policy, q_backup(mdp, r, zeros))
     eye = torch.eye(mdp.n_states, dtype=torch.float64, device=mdp.device)
-    system = eye - mdp.discount * policy_matrix(mdp, policy).double()
+    system = eye - mdp.discount * policy_matrix(mdp, policy)
     improper = ValueError(
         "the policy does not reach a terminal state with probability 1 (an improper policy "
         "of a shortest-path problem), or reaches it so slowly from some state that its "
@@ -273,7 +278,12 @@ def _solve_values(mdp: TabularMDP, r: torch.Tensor, policy: torch.Tensor) -> tor
     scale = max(1.0, float(v.abs().max()))
     if not bool(torch.isfinite(correction).all()) or float(correction.abs().max()) > 1e-6 * scale:
         raise improper
-    return v.to(mdp.dtype)
+    return v.to(dtype)
+
+
+def _wide(mdp: TabularMDP) -> TabularMDP:
+    """The MDP in float64 (itself if it is)."""
+    return mdp if mdp.dtype == torch.float64 else mdp.to(dtype=torch.float64)
 
 
 @torch.no_grad()
@@ -322,13 +332,17 @@ def policy_iteration(
     Each round evaluates the current policy (warm-started from the previous values when
     iterative) and replaces it by the greedy policy of its Q, until the policy is stable. An
     action is only changed when another is better by more than a window, so the loop cannot
-    cycle between equally good actions: with exact evaluation the window of
+    cycle between equally good actions. With exact evaluation the window is that of
     :func:`value_iteration`'s ties, tol·(1 − γ)·max(1, |Q|) but at least 8 ε·max(1, |Q|),
-    since an action worse by δ at every step loses δ/(1 − γ) of value (the stable policy is
-    then optimal to tol); with iterative evaluation, whose values are accurate to
-    tol·max(1, |V|), tol·max(1, |Q|), under which the stable policy can be up to about
-    tol·max(1, |V|)/(1 − γ) short of optimal (use ``evaluation="exact"`` near γ = 1). For
-    γ = 1 and finite horizons the window is tol·max(1, |Q|).
+    since an action worse by δ at every step loses δ/(1 − γ) of value; the rounds run in
+    float64 whatever the MDP's dtype (values returned in it), and they also stop where a
+    change raised no value by more than max(window, 8 ε/(1 − γ))·max(1, |V|), the solves'
+    rounding (tied actions swapped by it for hundreds of rounds near γ = 1). The stable
+    policy is then optimal to tol (to about 8 ε/(1 − γ) of float64 where that is larger).
+    With iterative evaluation, whose values are accurate to tol·max(1, |V|), the window is
+    tol·max(1, |Q|), under which the stable policy can be up to about tol·max(1, |V|)/(1 − γ)
+    short of optimal (use ``evaluation="exact"`` near γ = 1). For γ = 1 and finite
+    horizons the window is tol·max(1, |Q|).
 
     Args:
         mdp: the MDP.
@@ -345,6 +359,24 @@ def policy_iteration(
     """
     r = mdp.check_reward(reward)
     tol = default_tol(mdp.dtype) if tol is None else tol
+    exact = mdp.horizon is None and use_exact(mdp, evaluation)
+    if exact and mdp.dtype != torch.float64:  # (the rounds in float64: see the docstring)
+        wide = policy_iteration(
+            _wide(mdp),
+            reward.to(torch.float64),
+            policy=None if policy is None else policy.to(torch.float64),
+            evaluation="exact",
+            tol=tol,
+            max_iters=max_iters,
+        )
+        return _result(
+            mdp,
+            wide.values.to(mdp.dtype),
+            wide.q_values.to(mdp.dtype),
+            wide.policy.to(mdp.dtype),
+            wide.n_iters,
+            wide.converged,
+        )
     if policy is None:
         if mdp.horizon is None and mdp.discount == 1.0:
             policy = proper_policy(mdp)
@@ -355,7 +387,15 @@ def policy_iteration(
     if mdp.horizon is not None and policy.ndim == 2:
         policy = policy.expand(mdp.horizon, -1, -1)
     actions = policy.argmax(-1)
-    window = _ties(mdp, tol) if mdp.horizon is None and use_exact(mdp, evaluation) else tol
+    window = _ties(mdp, tol) if exact else tol
+    # A change that raised no value beyond the solve's rounding, about ε/(1 − γ) of the
+    # values, swapped actions tied to rounding (near γ = 1 such swaps went on for hundreds
+    # of rounds): the policy is then as good as the solves can tell, and the loop stops.
+    settled = (
+        max(window, 8 * torch.finfo(mdp.dtype).eps / (1 - mdp.discount))
+        if (exact and mdp.discount < 1)
+        else None
+    )
     values = None
     converged = False
     n = 0
@@ -363,6 +403,11 @@ def policy_iteration(
         evaluated = policy_evaluation(
             mdp, r, policy, method=evaluation, tol=tol, max_iters=eval_max_iters, values=values
         )
+        if settled is not None and values is not None:
+            gain = float((evaluated.values - values).max())
+            if gain <= settled * max(1.0, float(values.abs().max())):
+                converged = evaluated.converged
+                break
         values = evaluated.values if mdp.horizon is None else None
         improved = greedy_policy(evaluated.q_values, tie_tol=window, current=actions)
         new_actions = improved.argmax(-1)
