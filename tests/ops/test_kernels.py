@@ -150,21 +150,30 @@ def _anderson_oracle(image, x, previous, d_images, d_residuals, state):
         return norm, image, (0, 0, best), d_images, d_residuals
     rows = min(count + 1, memory)
     coef = np.linalg.lstsq(d_residuals[:rows].T, f, rcond=None)[0]
+    if np.abs(coef).max() > 1e4:  # nearly dependent differences: a plain step
+        return norm, image, (0, 0, min(best, norm)), d_images, d_residuals
     mixed = image - d_images[:rows].T @ coef
     return norm, mixed, (rows, (head + 1) % memory, min(best, norm)), d_images, d_residuals
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("n", [57, 10_001])  # one call on one thread; a parallel pass
-@pytest.mark.parametrize("case", ["first", "history", "full", "restart", "zero"])
+@pytest.mark.parametrize(
+    "case", ["first", "history", "full", "wrap", "restart", "zero", "tiny differences"]
+)
 def test_anderson_step_equals_its_definition(dtype, n, case, backend):
-    memory, count, head = 5, {"full": 5}.get(case, 3), {"full": 1}.get(case, 3)
+    memory = 5
+    count = {"full": 5, "wrap": 5}.get(case, 3)
+    head = {"full": 1, "wrap": memory - 1}.get(case, 3)  # (wrap: the next row is 0)
     gen = torch.Generator().manual_seed(8)
     image, x, image_before, f_before = torch.randn(4, n, generator=gen, dtype=dtype)
     d_images, d_residuals = torch.randn(2, memory, n, generator=gen, dtype=dtype)
     if case == "zero":  # no difference at all: the least squares have no scale
         d_residuals.zero_()
         f_before = image - x
+    if case == "tiny differences":  # coefficients near 1e6: the step must be plain
+        d_residuals *= 1e-6
+        f_before = image - x - 1e-6 * torch.randn(n, generator=gen, dtype=dtype)
     previous = None if case == "first" else (image_before, f_before)
     rows = d_residuals[:count].double()
     gram = np.zeros((memory, memory))
@@ -187,9 +196,9 @@ def test_anderson_step_equals_its_definition(dtype, n, case, backend):
     np.testing.assert_allclose(as_numpy(d_images), d_images_0, rtol=tol, atol=tol)
     np.testing.assert_allclose(as_numpy(d_residuals), d_residuals_0, rtol=tol, atol=tol)
     np.testing.assert_allclose(as_numpy(out), mixed_0, rtol=tol, atol=tol)
-    assert (out is image) == (case in ("first", "restart", "zero"))
+    assert (out is image) == (case in ("first", "restart", "zero", "tiny differences"))
     np.testing.assert_allclose(state, state_0, rtol=tol)
-    if case in ("history", "full"):  # the Gram matrix of the rows in use, newest included
+    if case in ("history", "full", "wrap"):  # the Gram matrix of the rows in use
         used = d_residuals[: int(state[0])].double()
         np.testing.assert_allclose(gram[: len(used), : len(used)], used @ used.T, rtol=tol)
 

@@ -279,12 +279,13 @@ def anderson_step(
     work in one parallel pass over each chunk of states (sums in float64), the small solve
     compiled, and the mix one ``torch.addmv``."""
     n, memory = len(image), len(d_images)
-    before = np.zeros(0, as_numpy(image).dtype)
+    image_now = as_numpy(image)
+    before = np.zeros(0, image_now.dtype)
     image_before, f_before = (before, before) if previous is None else map(as_numpy, previous)
     if previous is None:  # (a first step starts a history)
         state[0] = state[1] = 0.0
     vectors = (
-        as_numpy(image),
+        image_now,
         as_numpy(x),
         image_before,
         f_before,
@@ -296,7 +297,7 @@ def anderson_step(
         norm, used = kernels._anderson_step(*vectors, gram, mixed.numpy(), state, previous is None)
         return float(norm), mixed if used else image
     rows = 0 if previous is None else min(int(state[0]) + 1, memory)
-    set_threads(n)
+    set_threads(n * memory)  # (the rule the serial call above asked)
     norm, row, rhs = kernels._anderson_differences(chunk_size(n), *vectors, int(state[1]), rows)
     coef = np.empty(memory)
     used = kernels._anderson_coefficients(gram, row, rhs, norm, rows, state, coef)

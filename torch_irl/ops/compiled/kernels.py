@@ -17,7 +17,9 @@ reference's signatures are in ``torch_irl.ops.compiled``):
   recursion on one thread for a small table, pushing mass through the table by rows;
 - ``_log_softmax_rows`` and ``_log_softmax_grad``: log softmax(x/τ) over a small last axis
   and its vector-Jacobian product;
-- ``_anderson_differences``: the vector work of an Anderson-accelerated step;
+- ``_anderson_differences``: the vector work of an Anderson-accelerated step in parallel
+  (``_anderson_pass`` over each chunk of states), and for a small history the whole step on
+  one thread, ``_anderson_step``, with its least squares, ``_anderson_coefficients``;
 - ``_valid_policy_rows``: the row checks of ``TabularMDP.check_policy``.
 
 Every kernel but ``_finite_occupancy_rows`` (which pushes mass along the forward table's
