@@ -61,12 +61,11 @@ def planning_warnings() -> Iterator[list[str]]:
         _COLLECTING.reset(token)
 
 
-#: The folders of the frames a planner's warning passes over: this package's and torch's
-#: (whose ``no_grad`` and autograd wrap the planners).
-_INTERNAL = tuple(
-    os.path.dirname(os.path.abspath(module.__file__)) + os.sep
-    for module in (sys.modules["torch_irl.mdp"], torch)
-    if module.__file__ is not None
+#: The folders of the frames a planner's warning passes over: this package's (two levels
+#: above this file) and torch's (whose ``no_grad`` and autograd wrap the planners).
+_INTERNAL = (
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.sep,
+    os.path.dirname(os.path.abspath(torch.__file__)) + os.sep,
 )
 
 
