@@ -19,9 +19,10 @@ visitation by one solve with the same factors, the gradient and Adam. A finite h
 step, ``_linear_maxent_finite_step``, plans by its H soft backups and the forward recursion
 instead (``_finite_plan``: ``_finite_backups`` and ``_finite_visitation``, the arithmetic
 of ``kernels._backward_induction`` and ``kernels._finite_occupancy_rows``, keeping only
-π_t and V_0; on an (S, K) view of the successors where the actions of each state share
-them, ``_shared``), with the exponentials and logarithms of ``vecmath``. The two share the
-reward, the gradient and the update (``_linear_reward``, ``_finish``, ``_update``).
+π_t and V_0, on a copy of the table with the states on the last axis, its successors read
+once per state where the actions of each state share them, ``_shared``), with the
+exponentials and logarithms of ``vecmath``. The two share the reward, the gradient and
+the update (``_linear_reward``, ``_finish``, ``_update``).
 
 Kept in its own file: Numba checks a cached kernel against its own source file only, and
 nothing here reads ``kernels.py``'s sparse product (``vecmath`` is the exception, as for
@@ -583,127 +584,6 @@ if numba is not None:
             values[:] = image
             adjoint[:] = u
 
-    @_fast
-    def _finite_backups(
-        actions: Any,
-        successors: Any,
-        next_state: Any,
-        prob: Any,
-        terminal: Any,
-        reward: Any,
-        gamma: float,
-        tau: float,
-        policy: Any,
-    ) -> Any:  # pragma: no cover - compiled
-        # A finite horizon's H = len(policy) soft backups from V_H = 0, as
-        # kernels._backward_induction computes them (the reference's conventions: reward
-        # −inf on disallowed actions; on a terminal state V = 0 and π uniform over the
-        # allowed actions), on one thread over the MDP's own (S, A, K) table, keeping only
-        # π_t (into policy[t]) and V_0 (returned). actions, successors: A and K zeros as
-        # layout.axis gives them (a tuple for a large table: the loops unroll). An (S, K)
-        # next_state: the successors that every action of a state shares (_shared), each
-        # one's value read once per state instead of once per action.
-        n_states, n_actions, n_succ = len(terminal), len(actions), len(successors)
-        inv_tau = 1.0 / tau
-        near = np.empty(n_succ)
-        v_next = np.zeros(n_states)
-        v = np.empty(n_states)
-        x = np.empty(n_states * n_actions)
-        e = np.empty(n_states * n_actions)
-        scratch = np.empty(n_states * n_actions)
-        best = np.empty(n_states)
-        total = np.empty(n_states)
-        log_total = np.empty(n_states)
-        for t in range(len(policy) - 1, -1, -1):
-            # q = r + γ E[V_{t+1}(s')], then (q − max q)/τ, its exponentials and the
-            # logarithms of their sums, each as one vectorised pass.
-            for s in range(n_states):
-                j = s * n_actions
-                b = -np.inf
-                if next_state.ndim == 2:  # (a branch chosen when Numba compiles)
-                    for k in range(n_succ):
-                        near[k] = v_next[next_state[s, k]]
-                for a in range(n_actions):
-                    acc = 0.0
-                    for k in range(n_succ):
-                        if next_state.ndim == 2:
-                            acc += prob[s, a, k] * near[k]
-                        else:
-                            acc += prob[s, a, k] * v_next[next_state[s, a, k]]
-                    q = reward[s, a] + gamma * acc
-                    x[j + a] = q
-                    b = max(b, q)
-                best[s] = b
-                for a in range(n_actions):
-                    x[j + a] = (x[j + a] - b) * inv_tau
-            exp_array(x, e, scratch)
-            for s in range(n_states):
-                acc = 0.0
-                for a in range(n_actions):
-                    acc += e[s * n_actions + a]
-                total[s] = acc
-            log_array(total, log_total, scratch)
-            pi = policy[t]
-            for s in range(n_states):
-                v[s] = best[s] + tau * log_total[s]
-                inv_total = 1.0 / total[s]
-                for a in range(n_actions):
-                    pi[s, a] = e[s * n_actions + a] * inv_total
-            for s in range(n_states):
-                if terminal[s]:
-                    v[s] = 0.0
-                    n_allowed = 0
-                    for a in range(n_actions):
-                        if reward[s, a] > -np.inf:
-                            n_allowed += 1
-                    for a in range(n_actions):
-                        pi[s, a] = 1.0 / n_allowed if reward[s, a] > -np.inf else 0.0
-            v_next, v = v, v_next
-        return v_next
-
-    @_fast
-    def _finite_visitation(
-        actions: Any,
-        successors: Any,
-        next_state: Any,
-        prob: Any,
-        terminal: Any,
-        gamma: float,
-        policy: Any,
-        start: Any,
-        d: Any,
-    ) -> None:  # pragma: no cover - compiled
-        # D(s) = Σ_t Σ_a π_t(a|s) u_t(s) with u_0 = p₀ and u_{t+1} = γ P_πtᵀ u_t (0 on
-        # terminal states): the forward recursion of kernels._finite_occupancy_rows, summed
-        # over actions, added to d. With an (S, K) next_state (as in _finite_backups) each
-        # successor's mass from all actions is summed first and added once: K stores a
-        # state instead of A·K, and no chain of A stores into one address.
-        n_states, n_actions, n_succ = len(terminal), len(actions), len(successors)
-        horizon = len(policy)
-        carry = np.zeros(n_states)  # Σ mass · P into each state, before γ
-        pushed = np.empty(n_states)
-        for t in range(horizon):
-            pi = policy[t]
-            pushed[:] = 0.0
-            last = t + 1 == horizon
-            for s in range(n_states):
-                if terminal[s]:
-                    continue
-                u = start[s] + gamma * carry[s] if t == 0 else gamma * carry[s]
-                for a in range(n_actions):
-                    m = pi[s, a] * u
-                    d[s] += m
-                    if next_state.ndim == 3 and not last:
-                        for k in range(n_succ):
-                            pushed[next_state[s, a, k]] += m * prob[s, a, k]
-                if next_state.ndim == 2 and not last:
-                    for k in range(n_succ):
-                        acc = 0.0
-                        for a in range(n_actions):
-                            acc += pi[s, a] * u * prob[s, a, k]
-                        pushed[next_state[s, k]] += acc
-            carry, pushed = pushed, carry
-
     @_jit
     def _shared(next_state: Any) -> bool:  # pragma: no cover - compiled
         # Whether every action of every state lists the same successors in the same order
@@ -720,6 +600,186 @@ if numba is not None:
                 return False
         return True
 
+    @_jit
+    def _terminal_rows(terminal: Any, reward: Any, v: Any, pi: Any) -> None:  # pragma: no cover
+        # A backup's terminal states: V = 0 and π (S, A) uniform over the allowed actions
+        # (those of reward > −inf).
+        n_states, n_actions = reward.shape
+        for s in range(n_states):
+            if terminal[s]:
+                v[s] = 0.0
+                n_allowed = 0
+                for a in range(n_actions):
+                    if reward[s, a] > -np.inf:
+                        n_allowed += 1
+                for a in range(n_actions):
+                    pi[s, a] = 1.0 / n_allowed if reward[s, a] > -np.inf else 0.0
+
+    @_fast
+    def _finite_backups(
+        actions: Any,
+        successors: Any,
+        index: Any,
+        table: Any,
+        terminal: Any,
+        reward: Any,
+        gamma: float,
+        tau: float,
+        policy: Any,
+    ) -> Any:  # pragma: no cover - compiled
+        # A finite horizon's H = len(policy) soft backups from V_H = 0, as
+        # kernels._backward_induction computes them (the reference's conventions: reward
+        # −inf on disallowed actions; on a terminal state V = 0 and π uniform over the
+        # allowed actions), on one thread, keeping only π_t (into policy[t], (A, S)) and V_0
+        # (returned). The table has the states on its last axis (_finite_plan): table
+        # (A, K, S) the probabilities, index the successors, (A, K, S), or (K, S) where the
+        # actions of each state share them (each successor's value then gathered once per
+        # state, not once per action). Each pass runs over all the states, one vectorised
+        # loop: each action's q as K multiply-adds of whole rows, the maximum, the
+        # exponentials, their sums, the logarithms and π. actions, successors: A and K
+        # zeros as layout.axis gives them (a tuple for a large table: the loops unroll).
+        n_states, n_actions, n_succ = len(terminal), len(actions), len(successors)
+        inv_tau = 1.0 / tau
+        r = np.empty((n_actions, n_states))
+        for a in range(n_actions):
+            r_a = r[a]
+            for s in range(n_states):
+                r_a[s] = reward[s, a]
+        near = np.empty((n_succ, n_states))
+        v_next = np.zeros(n_states)
+        v = np.empty(n_states)
+        x = np.empty((n_actions, n_states))
+        e = np.empty((n_actions, n_states))
+        scratch = np.empty(n_states * n_actions)
+        best = np.empty(n_states)
+        total = np.empty(n_states)
+        log_total = np.empty(n_states)
+        for t in range(len(policy) - 1, -1, -1):
+            # q = r + γ E[V_{t+1}(s')], then (q − max q)/τ, its exponentials and the
+            # logarithms of their sums.
+            if index.ndim == 2:  # (a branch chosen when Numba compiles)
+                for k in range(n_succ):
+                    near_k, index_k = near[k], index[k]
+                    for s in range(n_states):
+                        near_k[s] = v_next[index_k[s]]
+            for a in range(n_actions):
+                x_a = x[a]
+                x_a[:] = 0.0
+                for k in range(n_succ):
+                    table_ak = table[a, k]
+                    if index.ndim == 2:
+                        near_k = near[k]
+                        for s in range(n_states):
+                            x_a[s] += table_ak[s] * near_k[s]
+                    else:
+                        index_ak = index[a, k]
+                        for s in range(n_states):
+                            x_a[s] += table_ak[s] * v_next[index_ak[s]]
+                r_a = r[a]
+                for s in range(n_states):
+                    x_a[s] = r_a[s] + gamma * x_a[s]
+            best[:] = x[0]
+            for a in range(1, n_actions):
+                x_a = x[a]
+                for s in range(n_states):
+                    best[s] = max(best[s], x_a[s])
+            for a in range(n_actions):
+                x_a = x[a]
+                for s in range(n_states):
+                    x_a[s] = (x_a[s] - best[s]) * inv_tau
+            exp_array(x.reshape(-1), e.reshape(-1), scratch)
+            total[:] = e[0]
+            for a in range(1, n_actions):
+                e_a = e[a]
+                for s in range(n_states):
+                    total[s] += e_a[s]
+            log_array(total, log_total, scratch)
+            for s in range(n_states):
+                v[s] = best[s] + tau * log_total[s]
+                total[s] = 1.0 / total[s]
+            pi = policy[t]
+            for a in range(n_actions):
+                e_a, pi_a = e[a], pi[a]
+                for s in range(n_states):
+                    pi_a[s] = e_a[s] * total[s]
+            _terminal_rows(terminal, reward, v, pi.T)
+            v_next, v = v, v_next
+        return v_next
+
+    @_fast
+    def _finite_visitation(
+        actions: Any,
+        successors: Any,
+        index: Any,
+        table: Any,
+        terminal: Any,
+        gamma: float,
+        policy: Any,
+        start: Any,
+        d: Any,
+    ) -> None:  # pragma: no cover - compiled
+        # D(s) = Σ_t Σ_a π_t(a|s) u_t(s) with u_0 = p₀ and u_{t+1} = γ P_πtᵀ u_t (0 on
+        # terminal states): the forward recursion of kernels._finite_occupancy_rows, summed
+        # over actions, added to d, on _finite_backups' layout. Each pair's mass
+        # m = π_t(a|s) u_t(s) as whole rows, then pushed along the table's entries; with
+        # (K, S) successors shared by the actions, the mass Σ_a m P(k | s, a) that a state
+        # sends to its k-th successor is summed first and added once (K stores a state
+        # instead of A·K).
+        n_states, n_actions, n_succ = len(terminal), len(actions), len(successors)
+        horizon = len(policy)
+        carry = np.zeros(n_states)  # Σ mass · P into each state, before γ
+        pushed = np.empty(n_states)
+        u = np.empty(n_states)
+        mass = np.empty((n_actions, n_states))
+        sent = np.empty(n_states)
+        for t in range(horizon):
+            pi = policy[t]
+            for s in range(n_states):
+                if terminal[s]:
+                    u[s] = 0.0
+                else:
+                    u[s] = start[s] + gamma * carry[s] if t == 0 else gamma * carry[s]
+            for a in range(n_actions):
+                pi_a, mass_a = pi[a], mass[a]
+                for s in range(n_states):
+                    m = pi_a[s] * u[s]
+                    mass_a[s] = m
+                    d[s] += m
+            if t + 1 == horizon:
+                break
+            pushed[:] = 0.0
+            if index.ndim == 2:
+                for k in range(n_succ):
+                    sent[:] = 0.0
+                    for a in range(n_actions):
+                        mass_a, table_ak = mass[a], table[a, k]
+                        for s in range(n_states):
+                            sent[s] += mass_a[s] * table_ak[s]
+                    index_k = index[k]
+                    for s in range(n_states):
+                        pushed[index_k[s]] += sent[s]
+            else:
+                for a in range(n_actions):
+                    mass_a = mass[a]
+                    for k in range(n_succ):
+                        table_ak, index_ak = table[a, k], index[a, k]
+                        for s in range(n_states):
+                            pushed[index_ak[s]] += mass_a[s] * table_ak[s]
+            carry, pushed = pushed, carry
+
+    @_jit
+    def _states_last(x: Any) -> Any:  # pragma: no cover - compiled
+        # A copy of the (S, A, K) array x as (A, K, S), written row by row (2.6 times faster
+        # than state by state).
+        n_states, n_actions, n_succ = x.shape
+        out = np.empty((n_actions, n_succ, n_states), dtype=x.dtype)
+        for a in range(n_actions):
+            for k in range(n_succ):
+                out_ak = out[a, k]
+                for s in range(n_states):
+                    out_ak[s] = x[s, a, k]
+        return out
+
     @_fast
     def _finite_plan(
         actions: Any,
@@ -734,12 +794,28 @@ if numba is not None:
         start: Any,
         d: Any,
     ) -> Any:  # pragma: no cover - compiled
-        # The H backups (π_t into policy, V_0 returned) and the visitation from p₀ into d,
-        # on an (S, A, K) next_state or the (S, K) one of successors shared by the actions.
+        # The H backups (π_t into the (H, S, A) scratch policy, read as (H, A, S); V_0
+        # returned) and the visitation from p₀ into d, on the MDP's (S, A, K) table copied
+        # with the states on the last axis at every call (28 µs at 32 × 32, 25,600
+        # entries; a copy taken at every call is never stale): the probabilities
+        # (A, K, S), and the successors (A, K, S), or (K, S) where the actions of each
+        # state share them (_shared, checked at every call).
+        table = _states_last(prob)
+        by_action = policy.reshape((len(policy), len(actions), len(terminal)))
+        if _shared(next_state):
+            index = _states_last(next_state[:, :1, :])[0]
+            v0 = _finite_backups(
+                actions, successors, index, table, terminal, reward, gamma, tau, by_action
+            )
+            _finite_visitation(
+                actions, successors, index, table, terminal, gamma, by_action, start, d
+            )
+            return v0
+        own = _states_last(next_state)
         v0 = _finite_backups(
-            actions, successors, next_state, prob, terminal, reward, gamma, tau, policy
+            actions, successors, own, table, terminal, reward, gamma, tau, by_action
         )
-        _finite_visitation(actions, successors, next_state, prob, terminal, gamma, policy, start, d)
+        _finite_visitation(actions, successors, own, table, terminal, gamma, by_action, start, d)
         return v0
 
     @_fast
@@ -783,11 +859,9 @@ if numba is not None:
             return
         stats[1], stats[2], stats[3], stats[9] = 1.0, len(policy), 0.0, high - low
         d = np.zeros(n_states)
-        plan = (prob, terminal, reward, gamma, tau, policy, start, d)
-        if _shared(next_state):  # (checked at every call, as the table is read at every call)
-            v0 = _finite_plan(actions, successors, next_state[:, 0, :], *plan)
-        else:
-            v0 = _finite_plan(actions, successors, next_state, *plan)
+        v0 = _finite_plan(
+            actions, successors, next_state, prob, terminal, reward, gamma, tau, policy, start, d
+        )
         _finish(
             features,
             weight,
