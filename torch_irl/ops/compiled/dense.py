@@ -676,13 +676,16 @@ if numba is not None:
                         for s in range(n_states):
                             x_a[s] += table_ak[s] * v_next[index_ak[s]]
                 r_a = r[a]
-                for s in range(n_states):
-                    x_a[s] = r_a[s] + gamma * x_a[s]
-            best[:] = x[0]
-            for a in range(1, n_actions):
-                x_a = x[a]
-                for s in range(n_states):
-                    best[s] = max(best[s], x_a[s])
+                if a == 0:
+                    for s in range(n_states):
+                        q = r_a[s] + gamma * x_a[s]
+                        x_a[s] = q
+                        best[s] = q
+                else:
+                    for s in range(n_states):
+                        q = r_a[s] + gamma * x_a[s]
+                        x_a[s] = q
+                        best[s] = max(best[s], q)
             for a in range(n_actions):
                 x_a = x[a]
                 for s in range(n_states):
