@@ -9,7 +9,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from torch_irl.config import ConfigError, config_to_dict, load_config, parse_config
+from torch_irl.config import (
+    ConfigError,
+    apply_overrides,
+    config_to_dict,
+    load_config,
+    parse_config,
+    parse_yaml,
+)
 from torch_irl.envs import World
 from torch_irl.experiment import train_main
 from torch_irl.fieldtypes import FieldError, require
@@ -119,6 +126,23 @@ def test_overrides_go_through_the_same_checks(tmp_path):
         load_config(path, ["trainer.lr"])
     with pytest.raises(ConfigError, match=r"trainer\.lr\.x: trainer\.lr is not a section"):
         load_config(path, ["trainer.lr.x=1"])
+
+
+def test_an_override_changes_only_the_key_it_names_not_the_aliases_of_its_section():
+    # A YAML alias repeats a mapping; the parsed document holds one object in both places.
+    # An override of one place must not reach the other (nor the document it was given).
+    data = parse_yaml("a: &x {k: 1, inner: {m: 1}}\nb: *x\nc: [*x, *x]\n")
+    assert data["a"] is data["b"]  # (the premise: the parser shares the mapping)
+    out = apply_overrides(data, ["a.k=2", "b.inner.m=3"])
+    assert out["a"] == {"k": 2, "inner": {"m": 1}}
+    assert out["b"] == {"k": 1, "inner": {"m": 3}}
+    assert out["c"] == [{"k": 1, "inner": {"m": 1}}] * 2
+    assert data == {"a": {"k": 1, "inner": {"m": 1}}, "b": data["a"], "c": [data["a"]] * 2}
+    assert data["a"] == {"k": 1, "inner": {"m": 1}}
+    looped: dict = {"a": {}}
+    looped["a"]["b"] = looped  # (a mapping built in Python may contain itself)
+    with pytest.raises(ConfigError, match="contains itself"):
+        apply_overrides(looped, ["a.k=1"])
 
 
 @pytest.mark.parametrize(

@@ -732,13 +732,36 @@ def _section_from(name: str, data: Mapping[str, Any]) -> Any:
     return _dataclass_from(_SECTIONS[name], data, name)
 
 
+def _unshared(value: Any, path: frozenset[int] = frozenset()) -> Any:
+    """A copy of nested mappings and lists in which no container is reached twice (what an
+    alias repeats is copied at each place; a parsed document's size is bounded once its
+    aliases are expanded, :data:`MAX_YAML_NODES`); other values as they are (deep-copied).
+
+    Raises:
+        ConfigError: a container inside itself (a recursive structure).
+    """
+    if isinstance(value, dict | list):
+        if id(value) in path:
+            raise ConfigError("a mapping or list contains itself (a recursive structure)")
+        path = path | {id(value)}
+        if isinstance(value, dict):
+            return {k: _unshared(v, path) for k, v in value.items()}
+        return [_unshared(v, path) for v in value]
+    return copy.deepcopy(value)
+
+
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """Apply ``key.path=value`` overrides (values parsed as YAML) to a raw config mapping.
 
+    The mapping is copied first, each place of it a copy of its own: a YAML alias
+    (``a: &x {...}``, ``b: *x``) parses to one object in both places, and an override of
+    ``a.k`` changes ``a`` alone (``copy.deepcopy`` would keep the two one object).
+
     Raises:
-        ConfigError: an override without ``=``, an empty key, or a path through a non-mapping.
+        ConfigError: an override without ``=``, an empty key, a path through a non-mapping,
+            or a mapping that contains itself.
     """
-    out = copy.deepcopy(dict(data))
+    out = _unshared(dict(data))
     for item in overrides:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():

@@ -47,7 +47,8 @@ LIMITS = textwrap.fill(
     "at the size of what it repeats, so that a small file of nested anchors cannot make the "
     f"reader build billions of values) and nest at most {cfg.MAX_YAML_DEPTH} levels; a "
     "recursive alias is refused too. Error messages echo at most "
-    f"{REPR_LIMIT} characters of a value.",
+    f"{REPR_LIMIT} characters of a value. An alias is a copy of what it repeats: "
+    "`--set a.k=2` changes `a` alone where `b: *x` repeats `a: &x {...}`.",
     width=92,
 )
 
