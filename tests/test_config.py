@@ -139,10 +139,22 @@ def test_an_override_changes_only_the_key_it_names_not_the_aliases_of_its_sectio
     assert out["c"] == [{"k": 1, "inner": {"m": 1}}] * 2
     assert data == {"a": {"k": 1, "inner": {"m": 1}}, "b": data["a"], "c": [data["a"]] * 2}
     assert data["a"] == {"k": 1, "inner": {"m": 1}}
+    assert out["c"][0] is not out["c"][1]
+    # An alias inside an override's own value, and a merge key's shared inner mapping.
+    out = apply_overrides({}, ["a={x: &y {k: 1}, z: *y}", "a.x.k=2"])
+    assert out == {"a": {"x": {"k": 2}, "z": {"k": 1}}}
+    merged = parse_yaml("base: &b {inner: {m: 1}}\nrun:\n  <<: *b\n  n: 2\n")
+    out = apply_overrides(merged, ["run.inner.m=5"])
+    assert out["base"] == {"inner": {"m": 1}} and out["run"] == {"inner": {"m": 5}, "n": 2}
     looped: dict = {"a": {}}
     looped["a"]["b"] = looped  # (a mapping built in Python may contain itself)
-    with pytest.raises(ConfigError, match="contains itself"):
+    with pytest.raises(ConfigError, match="<dict>: a mapping or list contains itself"):
         apply_overrides(looped, ["a.k=1"])
+    doubled: dict = {"v": 1}  # (or repeat one object level after level: 2^40 places)
+    for _ in range(40):
+        doubled = {"l": doubled, "r": doubled}
+    with pytest.raises(ConfigError, match="more than 100,000 values"):
+        apply_overrides({"a": doubled}, ["a.v=1"])
 
 
 @pytest.mark.parametrize(

@@ -732,36 +732,54 @@ def _section_from(name: str, data: Mapping[str, Any]) -> Any:
     return _dataclass_from(_SECTIONS[name], data, name)
 
 
-def _unshared(value: Any, path: frozenset[int] = frozenset()) -> Any:
-    """A copy of nested mappings and lists in which no container is reached twice (what an
-    alias repeats is copied at each place; a parsed document's size is bounded once its
-    aliases are expanded, :data:`MAX_YAML_NODES`); other values as they are (deep-copied).
+def _unshared(value: Any, source: str) -> Any:
+    """A copy of nested mappings and lists in which no container is reached twice: what an
+    alias repeats is copied at each place; other values as they are (deep-copied).
 
     Raises:
-        ConfigError: a container inside itself (a recursive structure).
+        ConfigError: a container inside itself (a recursive structure), or more than
+            :data:`MAX_YAML_NODES` values once the repeated parts are copied (a parsed
+            document is within that bound; a mapping built in Python that repeats one
+            object inside itself level after level may not be).
     """
-    if isinstance(value, dict | list):
-        if id(value) in path:
-            raise ConfigError("a mapping or list contains itself (a recursive structure)")
-        path = path | {id(value)}
-        if isinstance(value, dict):
-            return {k: _unshared(v, path) for k, v in value.items()}
-        return [_unshared(v, path) for v in value]
-    return copy.deepcopy(value)
+    count = 0
+
+    def copied(node: Any, path: frozenset[int]) -> Any:
+        nonlocal count
+        count += 1
+        if count > MAX_YAML_NODES:
+            raise ConfigError(
+                f"more than {MAX_YAML_NODES:,} values once the parts it repeats are copied",
+                source=source,
+            )
+        if not isinstance(node, dict | list):
+            return copy.deepcopy(node)
+        if id(node) in path:
+            raise ConfigError(
+                "a mapping or list contains itself (a recursive structure)", source=source
+            )
+        path = path | {id(node)}
+        if isinstance(node, dict):
+            return {k: copied(v, path) for k, v in node.items()}
+        return [copied(v, path) for v in node]
+
+    return copied(value, frozenset())
 
 
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """Apply ``key.path=value`` overrides (values parsed as YAML) to a raw config mapping.
 
-    The mapping is copied first, each place of it a copy of its own: a YAML alias
-    (``a: &x {...}``, ``b: *x``) parses to one object in both places, and an override of
-    ``a.k`` changes ``a`` alone (``copy.deepcopy`` would keep the two one object).
+    The mapping is copied first, and each override's value, each place of it a copy of its
+    own: a YAML alias (``a: &x {...}``, ``b: *x``) parses to one object in both places, and
+    an override of ``a.k`` changes ``a`` alone (``copy.deepcopy`` would keep the two one
+    object).
 
     Raises:
         ConfigError: an override without ``=``, an empty key, a path through a non-mapping,
-            or a mapping that contains itself.
+            or a mapping that contains itself or repeats itself past
+            :data:`MAX_YAML_NODES` values.
     """
-    out = _unshared(dict(data))
+    out = _unshared(dict(data), "<dict>")
     for item in overrides:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
@@ -776,7 +794,7 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
                 )
             node = child
         try:
-            node[parts[-1]] = parse_yaml(text)
+            value = parse_yaml(text)
         except yaml.YAMLError as err:
             raise ConfigError(
                 f"the value {short_repr(text)} is not valid YAML ({short_text(str(err))})",
@@ -784,6 +802,7 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
             ) from None
         except ValueError as err:  # too large
             raise ConfigError(str(err), source=f"--set {short_text(key)}") from None
+        node[parts[-1]] = _unshared(value, f"--set {short_text(key)}")
     return out
 
 

@@ -258,14 +258,19 @@ def shared_successors(m):
 
 @pytest.mark.parametrize(
     "successors, H",
-    [("per action", 12), ("shared by the actions", 12), ("shared by the actions", 300)],
+    [
+        ("per action", 12),
+        ("per action", 300),
+        ("shared by the actions", 12),
+        ("shared by the actions", 300),
+    ],
 )
 def test_the_finite_horizon_step_against_numpy(successors, H, monkeypatch):
     """The last compiled step of a finite-horizon run against its definition in NumPy: H
     soft backups of the reward before it, the forward pass's visitation (loops), the
     gradient Φᵀ(D − μ̃)/scale + 2λ₂θ and the dual; on a table whose actions have their own
-    successors and on one whose actions share each state's, with loops over K and A read
-    at run time and (H = 300: 72,000 entries in all) compiled for them."""
+    successors and on one whose actions share each state's, each with loops over K and A
+    read at run time and (H = 300: 72,000 entries in all) compiled for them."""
     rng = np.random.default_rng(8)
     m = random_dense_mdp(rng, 20, 3, gamma=0.9, branching=4, n_terminal=2, disallow=0.2)
     if successors == "shared by the actions":

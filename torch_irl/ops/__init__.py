@@ -425,7 +425,7 @@ def linear_maxent_call(
     again where the tensors are still the ones it was built for (``cached.serves``: the
     same MDP, and each tensor, the MDP's included, with its elements where and as they
     were) and the compiled backend is still active; otherwise the tensors are checked and a
-    new call is built. A finite horizon's call keeps an (H, S, A) buffer for π_t.
+    new call is built. A finite horizon's call keeps an (H, A, S) buffer for π_t.
 
     Returns None where :func:`linear_maxent_step` would, for a reason its tensors give.
 

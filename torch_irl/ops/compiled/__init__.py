@@ -472,7 +472,7 @@ class LinearMaxEntCall:
     visitation, the parameters, Adam's moments and the solution are taken once, so that a
     run of steps on the same tensors pays per step only for its numbers and gradients. A
     discounted MDP's step runs Newton's method from the warm start; a finite horizon's, its
-    H backups and forward recursion, into an (H, S, A) buffer for π_t that the call keeps.
+    H backups and forward recursion, into an (H, A, S) buffer for π_t that the call keeps.
 
     Args:
         mdp: the MDP.
@@ -501,7 +501,7 @@ class LinearMaxEntCall:
             self._finite = (
                 axis(mdp, mdp.n_actions),
                 axis(mdp, mdp.next_state.shape[-1]),
-                np.empty((mdp.horizon, mdp.n_states, mdp.n_actions)),
+                np.empty((mdp.horizon, mdp.n_actions, mdp.n_states)),
             )
         warm = (None, None) if solution is None else (solution[0].numpy(), solution[1].numpy())
         self._storage = _storage(_bound(mdp, features, params, moments, expert, solution))

@@ -797,28 +797,23 @@ if numba is not None:
         start: Any,
         d: Any,
     ) -> Any:  # pragma: no cover - compiled
-        # The H backups (π_t into the (H, S, A) scratch policy, read as (H, A, S); V_0
-        # returned) and the visitation from p₀ into d, on the MDP's (S, A, K) table copied
-        # with the states on the last axis at every call (28 µs at 32 × 32, 25,600
-        # entries; a copy taken at every call is never stale): the probabilities
-        # (A, K, S), and the successors (A, K, S), or (K, S) where the actions of each
-        # state share them (_shared, checked at every call).
+        # The H backups (π_t into the (H, A, S) scratch policy; V_0 returned) and the
+        # visitation from p₀ into d, on the MDP's (S, A, K) table copied with the states on
+        # the last axis at every call (28-38 µs at 32 × 32, 25,600 entries; a copy taken at
+        # every call is never stale): the probabilities (A, K, S), and the successors
+        # (A, K, S), or (K, S) where the actions of each state share them (_shared, checked
+        # at every call).
         table = _states_last(prob)
-        by_action = policy.reshape((len(policy), len(actions), len(terminal)))
         if _shared(next_state):
             index = _states_last(next_state[:, :1, :])[0]
             v0 = _finite_backups(
-                actions, successors, index, table, terminal, reward, gamma, tau, by_action
+                actions, successors, index, table, terminal, reward, gamma, tau, policy
             )
-            _finite_visitation(
-                actions, successors, index, table, terminal, gamma, by_action, start, d
-            )
+            _finite_visitation(actions, successors, index, table, terminal, gamma, policy, start, d)
             return v0
         own = _states_last(next_state)
-        v0 = _finite_backups(
-            actions, successors, own, table, terminal, reward, gamma, tau, by_action
-        )
-        _finite_visitation(actions, successors, own, table, terminal, gamma, by_action, start, d)
+        v0 = _finite_backups(actions, successors, own, table, terminal, reward, gamma, tau, policy)
+        _finite_visitation(actions, successors, own, table, terminal, gamma, policy, start, d)
         return v0
 
     @_fast
@@ -848,9 +843,9 @@ if numba is not None:
         stats: Any,
     ) -> None:  # pragma: no cover - compiled
         # _linear_maxent_step for a finite horizon H = len(policy): the reward, then
-        # _finite_plan (the H soft backups, π_t into the (H, S, A) scratch ``policy``, and
-        # the visitation D by the forward recursion from p₀; on the (S, K) successors where
-        # _shared), then the gradient, the penalty, clipping and Adam as there. The
+        # _finite_plan (the H soft backups, π_t into the (H, A, S) scratch ``policy``, and
+        # the visitation D by the forward recursion from p₀), then the gradient, the
+        # penalty, clipping and Adam as there. The
         # arguments and stats are _linear_maxent_step's (stats[1] = 1, the backups H,
         # Newton steps 0), with τ given alone and no warm start.
         n_states, n_actions = len(terminal), len(actions)
