@@ -185,17 +185,7 @@ def test_adams_options_and_the_step_against_numpy(monkeypatch):
     def adam(params):
         return torch.optim.Adam(params, lr=0.03, betas=(0.8, 0.99), eps=1e-6, weight_decay=0.01)
 
-    counter = Counter(monkeypatch)
-    fast = trainer(problem, bias=True, optimizer=adam, max_steps=150, l2=0.01)
-    fast.fit(steps=149)
-    w, b = fast.model.weight.detach().clone(), fast.model.bias.detach().clone()
-    fast.fit()
-    assert counter.taken == 149
-    with monkeypatch.context() as patched:
-        reference_only(patched)
-        slow = trainer(problem, bias=True, optimizer=adam, max_steps=150, l2=0.01)
-        slow.fit()
-    assert_same_runs(fast, slow)
+    fast, (w, b) = same_runs_with_a_bias(problem, monkeypatch, 150, optimizer=adam)
     # The last step against NumPy: the soft values of the reward before it, the
     # visitation D = (I − γP_πᵀ)⁻¹p₀ (a dense solve), and the gradient Φᵀ(D − μ̃)/scale
     # + 2λ₂θ (Adam's weight decay is not part of the gradient).
@@ -205,6 +195,24 @@ def test_adams_options_and_the_step_against_numpy(monkeypatch):
     assert np.allclose(fast.planner.warm_values.numpy(), v, rtol=0, atol=1e-9)
     assert np.allclose(fast.planner.warm_adjoint.numpy(), d, rtol=0, atol=1e-9)
     assert_last_step(fast, expert, (w, b), reward, (v, d), atol=1e-9, objective_atol=1e-8)
+
+
+def same_runs_with_a_bias(problem, monkeypatch, steps: int, optimizer=None):
+    """A run of ``steps`` steps with a bias and l2 = 0.01, compiled but for the first step,
+    checked against the reference's run; the compiled trainer and its parameters before
+    the last step."""
+    counter = Counter(monkeypatch)
+    fast = trainer(problem, bias=True, optimizer=optimizer, max_steps=steps, l2=0.01)
+    fast.fit(steps=steps - 1)
+    w, b = fast.model.weight.detach().clone(), fast.model.bias.detach().clone()
+    fast.fit()
+    assert counter.taken == steps - 1
+    with monkeypatch.context() as patched:
+        reference_only(patched)
+        slow = trainer(problem, bias=True, optimizer=optimizer, max_steps=steps, l2=0.01)
+        slow.fit()
+    assert_same_runs(fast, slow)
+    return fast, (w, b)
 
 
 def assert_last_step(t, expert, params, reward, solution, *, atol, objective_atol):
@@ -226,6 +234,58 @@ def assert_last_step(t, expert, params, reward, solution, *, atol, objective_ato
     assert last["irl/objective"] == pytest.approx(objective, abs=objective_atol)
     loss = -objective / scale + 0.01 * (float((w**2).sum()) + float(b) ** 2)
     assert last["train/loss"] == pytest.approx(loss, abs=atol)
+
+
+def one_nonzero_a_row(kind: str, rng: np.random.Generator, live: np.ndarray) -> torch.Tensor:
+    """Features whose rows have at most one nonzero entry, which the compiled step finds
+    while it forms Φw and then uses alone for Φᵀg; the last kind has a dense row, at the
+    last non-terminal state (where μ̃ − D is not 0), which sends Φᵀg back to the dense
+    loop."""
+    S = len(live)
+    values = rng.uniform(0.5, 2.0, size=S) * rng.choice([-1.0, 1.0], size=S)
+    if kind == "one-hot, permuted and scaled":
+        phi = np.zeros((S, S))
+        phi[np.arange(S), rng.permutation(S)] = values
+    else:  # indicators of 8 groups, every fifth row zero
+        phi = np.zeros((S, 8))
+        phi[np.arange(S), rng.integers(0, 8, size=S)] = values
+        phi[::5] = 0.0
+        if kind == "indicators and a dense row":
+            phi[np.flatnonzero(live)[-1]] = rng.normal(size=8)
+    return torch.tensor(phi)
+
+
+@pytest.mark.parametrize("horizon", [None, 12])
+@pytest.mark.parametrize(
+    "kind",
+    [
+        "one-hot, permuted and scaled",
+        "indicators with zero rows",
+        "indicators and a dense row",
+    ],
+)
+def test_features_with_one_nonzero_a_row_against_numpy(kind, horizon, monkeypatch):
+    """The compiled step's Φᵀg from each row's one nonzero (found while it forms Φw) against
+    the reference run (autograd through the planner) and the last step's gradient
+    Φᵀ(D − μ̃)/scale + 2λ₂θ in NumPy."""
+    rng = np.random.default_rng(11)
+    m = random_dense_mdp(rng, 30, 3, gamma=0.95, branching=4, n_terminal=2, disallow=0.2)
+    mdp = to_tabular(m, horizon=horizon)
+    features = one_nonzero_a_row(kind, rng, ~m.terminal)
+    truth = torch.tensor(rng.normal(size=30))
+    expert = ExpertVisitation(
+        state_visitation(mdp, soft_value_iteration(mdp, truth).policy), mdp.initial
+    )
+    problem = mdp, features, expert
+    fast, (w, b) = same_runs_with_a_bias(problem, monkeypatch, 60)
+    reward = (features @ w + b).numpy()
+    if horizon is None:
+        v, pi = numpy_soft_values(m, reward)
+        d = discounted_occupancy(m, pi, mdp.initial.numpy())
+    else:
+        v, pi_t = numpy_backward_induction(m, reward, horizon)
+        d = finite_visitation_loops(m, pi_t, horizon)
+    assert_last_step(fast, expert, (w, b), reward, (v, d), atol=1e-9, objective_atol=1e-8)
 
 
 def numpy_backward_induction(m, r: np.ndarray, H: int) -> tuple[np.ndarray, np.ndarray]:

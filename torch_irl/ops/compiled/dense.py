@@ -333,29 +333,51 @@ if numba is not None:
 
     @_fast
     def _linear_reward(
-        features: Any, weight: Any, bias: Any, allowed: Any, r: Any, reward: Any
-    ) -> tuple[bool, float, float]:  # pragma: no cover - compiled
+        features: Any, weight: Any, bias: Any, allowed: Any, r: Any, reward: Any, column: Any
+    ) -> tuple[bool, float, float, bool]:  # pragma: no cover - compiled
         # r = Φw (+ b) for (S, F) features (the product vectorised: reassociated, as the
         # reference's BLAS product is) and the (S, A) reward, r(s) on allowed actions and
-        # −inf elsewhere; whether every r(s) is finite, and min r, max r.
+        # −inf elsewhere; whether every r(s) is finite, min r, max r, and whether every
+        # row of Φ has at most one nonzero entry (one-hot, macro-cell or indicator
+        # features), found in the same pass: then column[s] is the column of row s's
+        # nonzero (−1 for a zero row), and _update forms Φᵀg from those S entries without
+        # reading Φ again. The nonzeros are counted only while every row so far has at
+        # most one (a dense Φ's first row ends the count: 0.16 ms for a 1024 × 1024 Φ
+        # with it, 0.21 ms for a one-hot one, whose Φᵀg then costs microseconds, not
+        # 0.16 ms).
         low, high = np.inf, -np.inf
+        single = True
         for s in range(len(r)):
             acc = 0.0
-            for f in range(len(weight)):
-                acc += features[s, f] * weight[f]
+            if single:
+                count = 0
+                where = 0
+                for f in range(len(weight)):
+                    x = features[s, f]
+                    acc += x * weight[f]
+                    nonzero = x != 0.0
+                    count += nonzero
+                    where += f if nonzero else 0
+                column[s] = where if count else -1
+                single = count <= 1
+            else:
+                for f in range(len(weight)):
+                    acc += features[s, f] * weight[f]
             if len(bias):
                 acc += bias[0]
             if not math.isfinite(acc):
-                return False, low, high
+                return False, low, high, single
             r[s] = acc
             low, high = min(low, acc), max(high, acc)
             for a in range(reward.shape[1]):
                 reward[s, a] = acc if allowed[s, a] else -np.inf
-        return True, low, high
+        return True, low, high, single
 
     @_jit
     def _finish(
         features: Any,
+        column: Any,
+        single: bool,
         weight: Any,
         bias: Any,
         r: Any,
@@ -394,6 +416,8 @@ if numba is not None:
         dual = matched - start_value
         done, loss, norm = _update(
             features,
+            column,
+            single,
             weight,
             bias,
             g,
@@ -415,6 +439,8 @@ if numba is not None:
     @_jit
     def _update(
         features: Any,
+        column: Any,
+        single: bool,
         weight: Any,
         bias: Any,
         g: Any,
@@ -428,16 +454,24 @@ if numba is not None:
         grad_w: Any,
         grad_b: Any,
     ) -> tuple[bool, float, float]:  # pragma: no cover - compiled
-        # The end of a MaxEnt step from the gradient g in r: Φᵀg (+ Σg for the bias), the
+        # The end of a MaxEnt step from the gradient g in r: Φᵀg (from the nonzeros
+        # column[s] alone where ``single``, _linear_reward says; the same sums, in the same
+        # order, less the zero terms) (+ Σg for the bias), the
         # penalty's gradient and value added (to the loss), the norm, clipping and Adam.
         # Where all of it is finite the gradients, parameters and moments take their new
         # values; otherwise nothing is written. Returns (written, loss, norm).
         gw = np.zeros(len(weight))  # (the gradients are written with the parameters)
         gb = np.empty(len(bias))
-        for s in range(len(g)):  # (by rows of Φ: each sum still runs over s in order)
-            gs = g[s]
-            for f in range(len(weight)):
-                gw[f] += features[s, f] * gs
+        if single:  # (each row's one nonzero, column[s], from _linear_reward)
+            for s in range(len(g)):
+                f = column[s]
+                if f >= 0:
+                    gw[f] += features[s, f] * g[s]
+        else:
+            for s in range(len(g)):  # (by rows of Φ: each sum still runs over s in order)
+                gs = g[s]
+                for f in range(len(weight)):
+                    gw[f] += features[s, f] * gs
         if len(bias):
             acc = 0.0
             for s in range(len(g)):
@@ -517,7 +551,10 @@ if numba is not None:
         stats[0] = 0.0
         r = np.empty(n_states)
         reward = np.empty((n_states, n_actions))
-        finite, low, high = _linear_reward(features, weight, bias, allowed, r, reward)
+        column = np.empty(n_states, dtype=np.int64)
+        finite, low, high, single = _linear_reward(
+            features, weight, bias, allowed, r, reward, column
+        )
         if not finite:
             return
         stats[9] = high - low
@@ -564,6 +601,8 @@ if numba is not None:
                     d[s] += math.exp(log_pi[s, a]) * u[s]
         if _finish(
             features,
+            column,
+            single,
             weight,
             bias,
             r,
@@ -852,7 +891,10 @@ if numba is not None:
         stats[0] = 0.0
         r = np.empty(n_states)
         reward = np.empty((n_states, n_actions))
-        finite, low, high = _linear_reward(features, weight, bias, allowed, r, reward)
+        column = np.empty(n_states, dtype=np.int64)
+        finite, low, high, single = _linear_reward(
+            features, weight, bias, allowed, r, reward, column
+        )
         if not finite:
             return
         stats[1], stats[2], stats[3], stats[9] = 1.0, len(policy), 0.0, high - low
@@ -862,6 +904,8 @@ if numba is not None:
         )
         _finish(
             features,
+            column,
+            single,
             weight,
             bias,
             r,
