@@ -396,8 +396,8 @@ def test_vectorised_exp_and_log_agree_with_the_c_library(dtype):
     from torch_irl.ops.compiled.vecmath import exp_array, log_array
 
     @numba.njit
-    def vexp(x, out, scratch):
-        exp_array(x, out, scratch)
+    def vexp(x, out):
+        exp_array(x, out)
 
     @numba.njit
     def vlog(x, out, scratch):
@@ -408,8 +408,8 @@ def test_vectorised_exp_and_log_agree_with_the_c_library(dtype):
     special = [0.0, -0.0, -1e-30, -np.inf, cut, np.nextafter(cut, 0), cut - 0.5, -1e4, 1.0, 20.0]
     x = np.concatenate([-rng.exponential(5.0, 200_000), rng.uniform(-750, 10, 200_000), special])
     x = x.astype(dtype)
-    out, scratch = np.empty_like(x), np.empty_like(x)
-    vexp(x, out, scratch)
+    out = np.empty_like(x)
+    vexp(x, out)
     exact = np.exp(x.astype(np.float64))  # a float64 oracle for both dtypes
     kept = x >= cut
     assert _ulps(out[kept], exact[kept], dtype).max() <= 1.5

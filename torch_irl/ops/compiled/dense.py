@@ -689,7 +689,7 @@ if numba is not None:
         v = np.empty(n_states)
         x = np.empty((n_actions, n_states))
         e = np.empty((n_actions, n_states))
-        scratch = np.empty(n_states * n_actions)
+        scratch = np.empty(n_states)  # (log_array's)
         best = np.empty(n_states)
         total = np.empty(n_states)
         log_total = np.empty(n_states)
@@ -729,7 +729,7 @@ if numba is not None:
                 x_a = x[a]
                 for s in range(n_states):
                     x_a[s] = (x_a[s] - best[s]) * inv_tau
-            exp_array(x.reshape(-1), e.reshape(-1), scratch)
+            exp_array(x.reshape(-1), e.reshape(-1))
             total[:] = e[0]
             for a in range(1, n_actions):
                 e_a = e[a]

@@ -61,17 +61,13 @@ if numba is not None:
 
     @numba.njit(cache=True, nogil=True)
     def _buffers(n_states: Any, n_actions: Any, dtype: Any) -> Any:  # pragma: no cover
-        # Scratch for the vectorised passes over n_states states: three (n·A,) buffers and
-        # three (n,) rows. The finite-horizon backups take one set per call (each chunk
-        # works on its part, H times over); a sweep takes one per chunk, since a fresh
-        # (S·A,) set on every sweep would cost its page faults (3 × 40 MB at 10⁶ states).
+        # Scratch for the vectorised passes over n_states states: two (n·A,) buffers and
+        # four (n,) rows (the last, log_array's scratch). The finite-horizon backups take
+        # one set per call (each chunk works on its part, H times over); a sweep takes one
+        # per chunk, since a fresh (S·A,) set on every sweep would cost its page faults
+        # (2 × 40 MB at 10⁶ states).
         n = n_states * n_actions
-        return (
-            np.empty(n, dtype),
-            np.empty(n, dtype),
-            np.empty(n, dtype),
-            np.empty((3, n_states), dtype),
-        )
+        return np.empty(n, dtype), np.empty(n, dtype), np.empty((4, n_states), dtype)
 
     def _gather(
         t0: Any,
@@ -281,8 +277,8 @@ if numba is not None:
             # q = r + γ E[V(s')] of the chunk's pairs, then the scaled advantages
             # (q − max q)/τ, their exponentials and the logarithms of the sums, each as one
             # vectorised pass.
-            x, e, scratch, by_state = _buffers(hi - lo, n_actions, v.dtype)
-            best, total, log_total = by_state[0], by_state[1], by_state[2]
+            x, e, by_state = _buffers(hi - lo, n_actions, v.dtype)
+            best, total, log_total, scratch = by_state[0], by_state[1], by_state[2], by_state[3]
             _gather(t0, t1, t2, t3, c, lo * n_actions, hi * n_actions, v, x, 0, r_flat, gamma)
             for s in range(lo, hi):
                 j = (s - lo) * n_actions
@@ -292,7 +288,7 @@ if numba is not None:
                 best[s - lo] = b
                 for a in range(n_actions):
                     x[j + a] = (x[j + a] - b) * inv_tau
-            exp_array(x, e, scratch)
+            exp_array(x, e)
             for i in range(hi - lo):
                 t = e[i * n_actions]
                 for a in range(1, n_actions):
@@ -375,7 +371,7 @@ if numba is not None:
         horizon, n_states, n_actions = q_out.shape[0], q_out.shape[1], len(actions)
         n_chunks = (n_states + chunk - 1) // chunk
         # As in _soft_sweep: x holds q, then (q − max q)/τ, e its exponentials.
-        x_all, e_all, scratch_all, by_state = _buffers(n_states, n_actions, values.dtype)
+        x_all, e_all, by_state = _buffers(n_states, n_actions, values.dtype)
         t0, t1, t2, t3 = forward
         r_flat = r.reshape(-1)
         for t in range(horizon - 1, -1, -1):
@@ -383,8 +379,8 @@ if numba is not None:
                 lo, hi = c * chunk, min(n_states, (c + 1) * chunk)
                 x = x_all[lo * n_actions : hi * n_actions]
                 e = e_all[lo * n_actions : hi * n_actions]
-                scratch = scratch_all[lo * n_actions : hi * n_actions]
                 total, log_total = by_state[0, lo:hi], by_state[1, lo:hi]
+                scratch = by_state[3, lo:hi]
                 v_next = values[t + 1] if t + 1 < horizon else last
                 q_t = q_out[t]
                 _gather(
@@ -400,7 +396,7 @@ if numba is not None:
                     values[t, s] = best
                     for a in range(n_actions):
                         x[j + a] = (q_t[s, a] - best) * inv_tau
-                exp_array(x, e, scratch)
+                exp_array(x, e)
                 for i in range(hi - lo):
                     acc = e[i * n_actions]
                     for a in range(1, n_actions):
@@ -526,16 +522,16 @@ if numba is not None:
         for c in prange((n + chunk - 1) // chunk):
             lo, hi = c * chunk, min(n, (c + 1) * chunk)
             e = np.empty((hi - lo) * width, x.dtype)
-            scratch = np.empty_like(e)
             total = np.empty(hi - lo, x.dtype)
             log_total = np.empty_like(total)
+            scratch = np.empty_like(total)
             for i in range(lo, hi):
                 best = x[i, 0]
                 for a in range(1, width):
                     best = max(best, x[i, a])
                 for a in range(width):
                     out[i, a] = (x[i, a] - best) * inv_tau
-            exp_array(out[lo:hi].reshape(-1), e, scratch)
+            exp_array(out[lo:hi].reshape(-1), e)
             for i in range(hi - lo):
                 acc = zero
                 for a in range(width):
@@ -553,8 +549,7 @@ if numba is not None:
         for c in prange((n + chunk - 1) // chunk):
             lo, hi = c * chunk, min(n, (c + 1) * chunk)
             e = np.empty((hi - lo) * width, y.dtype)
-            scratch = np.empty_like(e)
-            exp_array(y[lo:hi].reshape(-1), e, scratch)
+            exp_array(y[lo:hi].reshape(-1), e)
             for i in range(lo, hi):
                 total = zero
                 for a in range(width):

@@ -9,7 +9,8 @@ arithmetic that LLVM turns into SIMD instructions, over whole buffers:
 - :func:`exp_array`: ``out = exp(x)``, Cody-Waite range reduction x = k ln 2 + r with
   |r| ≤ ln 2 / 2 (k rounded by adding 1.5·2^52, or 1.5·2^23 in float32: the sum holds k
   in its low bits), a Taylor polynomial of e^r (degree 13 in float64, 7 in float32) and
-  the scale 2^k written into the exponent bits;
+  the scale 2^k written into the exponent bits, in one pass (the bits read and written
+  through LLVM's bitcast, :func:`as_integer` and :func:`as_real`);
 - :func:`log_array`: ``out = log(x)`` for positive normal x, the exponent bits taken out,
   the mantissa m brought into [√2/2, √2] and log m = 2 atanh((m − 1)/(m + 1)) as an odd
   series.
@@ -19,8 +20,10 @@ The results lie within 1.5 (exp) and 2.5 (log) units in the last place of the ex
 ``exp_array`` flushes results below exp(−708) (float64) or exp(−87) (float32), about
 10⁻³⁰⁷ and 10⁻³⁸, to zero, and exp(−∞) is 0; its arguments must lie below 709 (float64)
 or 88 (float32). ``log_array`` takes positive normal numbers only.
-Each function takes a scratch buffer of x's dtype and at least x's length (it holds bit
-patterns), so that the kernels calling them allocate nothing per element. ``out`` may be
+``log_array`` takes a scratch buffer of x's dtype and at least x's length (it holds bit
+patterns), so that the kernels calling it allocate nothing per element: it runs in two
+passes, the bits, then the series (in one pass, its chain of a division and ten
+multiply-adds per element ran 1.5 times slower in float64). ``out`` may be
 ``x``, but should not be: the compiler vectorises a loop only after a run-time check that
 its arrays do not overlap, and runs it scalar where they do.
 
@@ -39,13 +42,14 @@ import numpy as np
 from torch_irl.ops.compiled.runtime import numba
 
 if numba is not None:
-    from numba.extending import overload
+    from llvmlite import ir
+    from numba.extending import intrinsic, overload
 
 __all__ = ["exp_array", "log_array"]
 
 
-def exp_array(x: Any, out: Any, scratch: Any) -> None:  # pragma: no cover - compiled only
-    """out[i] = exp(x[i]) for 1-D arrays of one float dtype (``scratch`` too)."""
+def exp_array(x: Any, out: Any) -> None:  # pragma: no cover - compiled only
+    """out[i] = exp(x[i]) for 1-D arrays of one float dtype."""
     raise TypeError("exp_array is compiled code: call it from a Numba kernel")
 
 
@@ -93,6 +97,35 @@ if numba is not None:
     # the argument reduction. NumPy's error model: no zero-division branch in the loops.
     _options: Any = {"fastmath": {"contract"}, "nogil": True, "error_model": "numpy"}
 
+    _WIDTHS: dict[Any, Any] = {types.float64: types.int64, types.float32: types.int32}
+
+    def _as_integer(typingctx: Any, x: Any) -> Any:
+        # The bits of a float as the integer of its width (LLVM's bitcast: no instruction
+        # of its own, and it vectorises).
+        integer = _WIDTHS.get(x)
+        if integer is None:
+            return None
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            return builder.bitcast(args[0], ir.IntType(integer.bitwidth))
+
+        return integer(x), codegen
+
+    def _as_real(typingctx: Any, x: Any) -> Any:
+        # The float whose bits are the integer x (int64 or int32).
+        real = {v: k for k, v in _WIDTHS.items()}.get(x)
+        if real is None:
+            return None
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            width = ir.DoubleType() if real == types.float64 else ir.FloatType()
+            return builder.bitcast(args[0], width)
+
+        return real(x), codegen
+
+    as_integer: Any = intrinsic(_as_integer)
+    as_real: Any = intrinsic(_as_real)
+
     def _exp_impl(f: _Format) -> Any:
         real, integer = f.float_type, f.int_type
         cut, log2e = real(f.exp_cut), real(1.4426950408889634)
@@ -101,29 +134,23 @@ if numba is not None:
         ln2_hi, ln2_lo = real(f.ln2_hi), real(f.ln2_lo)
         # 1/j! from the highest degree down, for Horner's rule.
         taylor = tuple(real(1 / math.factorial(j)) for j in range(f.exp_degree, -1, -1))
-        bias, shift, zero = integer(f.bias), integer(f.mantissa_bits), integer(0)
+        bias, shift = integer(f.bias), integer(f.mantissa_bits)
 
-        def impl(x: Any, out: Any, scratch: Any) -> None:  # pragma: no cover
-            bits = scratch.view(integer)
+        def impl(x: Any, out: Any) -> None:  # pragma: no cover
             for i in range(x.shape[0]):
                 xi = max(x[i], cut)
                 # k = x log₂e rounded to an integer by the addition of 1.5·2^m: k lies in
                 # the low bits of the sum (no float-to-integer conversion, which AVX2 has
-                # no vector instruction for in float64).
+                # no vector instruction for in float64), and so does the scale 2^k's
+                # exponent once the bias is added.
                 shifted = xi * log2e + shifter
                 k = shifted - shifter
                 r = (xi - k * ln2_hi) - k * ln2_lo
                 p = taylor[0]
                 for c in taylor[1:]:
                     p = p * r + c
-                scratch[i] = shifted if x[i] >= cut else real(0)
-                out[i] = p
-            for i in range(x.shape[0]):
-                # The scale 2^k from the sum's bits, or 0 (all bits clear) below the cut.
-                b = bits[i]
-                bits[i] = ((b - shifter_bits + bias) << shift) if b != zero else zero
-            for i in range(x.shape[0]):
-                out[i] *= scratch[i]
+                scale = as_real(integer((as_integer(shifted) - shifter_bits + bias) << shift))
+                out[i] = p * scale if x[i] >= cut else real(0)
 
         return impl
 
@@ -169,7 +196,7 @@ if numba is not None:
         return None
 
     @overload(exp_array, jit_options=_options)
-    def _exp_overload(x: Any, out: Any, scratch: Any) -> Any:
+    def _exp_overload(x: Any, out: Any) -> Any:
         return _pick(x, _EXP)
 
     @overload(log_array, jit_options=_options)
