@@ -415,6 +415,10 @@ def test_vectorised_exp_and_log_agree_with_the_c_library(dtype):
     assert _ulps(out[kept], exact[kept], dtype).max() <= 1.5
     assert np.all(out[~kept] == 0)  # flushed below the cut, exp(−∞) = 0 included
     assert out[special.index(0.0) - len(special)] == 1.0
+    nan = np.full(9, np.nan, dtype)  # (a NaN reward stays visible: exp(NaN) is NaN, not 0)
+    out = np.empty_like(nan)
+    vexp(nan, out)
+    assert np.isnan(out).all()
 
     info = np.finfo(dtype)
     y = np.concatenate(

@@ -18,8 +18,8 @@ arithmetic that LLVM turns into SIMD instructions, over whole buffers:
 The results lie within 1.5 (exp) and 2.5 (log) units in the last place of the exact value
 (``tests/ops/test_kernels.py`` checks 400,000 points of each against a float64 oracle).
 ``exp_array`` flushes results below exp(−708) (float64) or exp(−87) (float32), about
-10⁻³⁰⁷ and 10⁻³⁸, to zero, and exp(−∞) is 0; its arguments must lie below 709 (float64)
-or 88 (float32). ``log_array`` takes positive normal numbers only.
+10⁻³⁰⁷ and 10⁻³⁸, to zero, exp(−∞) is 0 and exp(NaN) NaN; its arguments must lie below 709
+(float64) or 88 (float32). ``log_array`` takes positive normal numbers only.
 ``log_array`` takes a scratch buffer of x's dtype and at least x's length (it holds bit
 patterns), so that the kernels calling it allocate nothing per element: it runs in two
 passes, the bits, then the series (in one pass, its chain of a division and ten
@@ -150,7 +150,8 @@ if numba is not None:
                 for c in taylor[1:]:
                     p = p * r + c
                 scale = as_real(integer((as_integer(shifted) - shifter_bits + bias) << shift))
-                out[i] = p * scale if x[i] >= cut else real(0)
+                # (0 below the cut, exp(−∞) included; NaN stays NaN.)
+                out[i] = real(0) if x[i] < cut else p * scale
 
         return impl
 
