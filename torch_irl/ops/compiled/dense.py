@@ -342,9 +342,9 @@ if numba is not None:
         # features), found in the same pass: then column[s] is the column of row s's
         # nonzero (−1 for a zero row), and _update forms Φᵀg from those S entries without
         # reading Φ again. The nonzeros are counted only while every row so far has at
-        # most one (a dense Φ's first row ends the count: 0.16 ms for a 1024 × 1024 Φ
-        # with it, 0.21 ms for a one-hot one, whose Φᵀg then costs microseconds, not
-        # 0.16 ms).
+        # most one (a dense Φ's first row ends the count). Φw of a 1024 × 1024 Φ: 0.16
+        # ms dense, as without the count; 0.21 ms one-hot, whose Φᵀg then costs
+        # microseconds instead of 0.16 ms.
         low, high = np.inf, -np.inf
         single = True
         for s in range(len(r)):
@@ -360,6 +360,12 @@ if numba is not None:
                     where += f if nonzero else 0
                 column[s] = where if count else -1
                 single = count <= 1
+                if not single:
+                    # Summed again as the rows below are (the counting loop vectorises
+                    # with another order of the sum), so that equal rows get equal r.
+                    acc = 0.0
+                    for f in range(len(weight)):
+                        acc += features[s, f] * weight[f]
             else:
                 for f in range(len(weight)):
                     acc += features[s, f] * weight[f]
@@ -462,11 +468,14 @@ if numba is not None:
         # values; otherwise nothing is written. Returns (written, loss, norm).
         gw = np.zeros(len(weight))  # (the gradients are written with the parameters)
         gb = np.empty(len(bias))
+        zero_terms = 0.0  # (0, or NaN where a zero row's g is not finite, as 0·g is)
         if single:  # (each row's one nonzero, column[s], from _linear_reward)
             for s in range(len(g)):
                 f = column[s]
                 if f >= 0:
                     gw[f] += features[s, f] * g[s]
+                else:
+                    zero_terms += 0.0 * g[s]
         else:
             for s in range(len(g)):  # (by rows of Φ: each sum still runs over s in order)
                 gs = g[s]
@@ -484,7 +493,7 @@ if numba is not None:
             norm += gw[f] * gw[f]
         for i in range(len(bias)):
             norm += gb[i] * gb[i]
-        norm = math.sqrt(norm)
+        norm = math.sqrt(norm) + zero_terms
         if not (math.isfinite(loss) and math.isfinite(norm)):
             return False, loss, norm
         clip = objective[3]
