@@ -210,6 +210,40 @@ def test_a_shortest_path_that_cannot_terminate_falls_back_to_the_sweeps():
     assert not res.converged and res.n_iters == 300 + 1
 
 
+def test_a_shortest_path_whose_soft_values_are_unbounded_is_not_reported_converged():
+    # A random shortest path whose every live state can stay among the live states forever
+    # by two actions or more: a policy uniform over those never terminates and gains at
+    # least τ·log 2 − c > 0 a decision, so the soft values are +inf. Newton's iterates grow
+    # (to 1e16) with their soft policies ever nearer a policy that never terminates, until
+    # the expected numbers of decisions come out of the factorisation as rounding noise; a
+    # rate taken from that noise certified a point whose backup moved it by 32.
+    gen = torch.Generator().manual_seed(3)
+    n, n_actions, cost = 20, 4, 0.01
+    next_state = torch.randint(n, (n, n_actions, 3), generator=gen)
+    prob = torch.rand(n, n_actions, 3, generator=gen, dtype=torch.float64)
+    terminal = torch.zeros(n, dtype=torch.bool)
+    terminal[0] = True
+    mdp = TabularMDP(
+        next_state,
+        prob / prob.sum(-1, keepdim=True),
+        torch.full((n,), 1 / n, dtype=torch.float64),
+        discount=1.0,
+        terminal=terminal,
+    )
+    dense = as_numpy(mdp.to_dense())
+    staying = [
+        sum(bool(dense[s, a, 0] == 0) for a in range(n_actions)) for s in range(1, n)
+    ]  # (the oracle's premise: actions that never reach the terminal state 0)
+    assert min(staying) >= 2 and cost < np.log(2)
+    reward = torch.full((n, n_actions), -cost, dtype=torch.float64)
+    with pytest.warns(RuntimeWarning) as caught:
+        res = soft_value_iteration(mdp, reward, solver="newton", max_iters=500)
+    said = [str(w.message) for w in caught]
+    assert any("Newton's method gave up" in m for m in said)
+    assert any("the values are unbounded" in m for m in said)
+    assert not res.converged
+
+
 # ---------------------------------------------------------------------- the backward pass
 def _loss(res, mdp, weights):
     """A loss touching V, Q (allowed entries) and log π."""

@@ -33,9 +33,11 @@ policy serves the implicit backward pass: the adjoint (I − γ P_πᵀ) u = b i
 (:meth:`PolicySystem.solve_adjoint`). :func:`differentiable_adjoint` is the same backward
 pass written with differentiable torch ops and a dense solve, for second derivatives.
 
-A shortest path whose soft policy cannot be factorised (a state that never terminates), or a
-solve that has not converged in ``NEWTON_MAX_STEPS`` Newton steps, reports ``failed``; the
-caller then runs the sweeps (``torch_irl.planning.soft``).
+A shortest path whose soft policy cannot be factorised (a state that never terminates) or
+whose expected numbers of decisions the factorisation cannot resolve (``_expected_decisions``:
+the iterates of a shortest path whose soft values are unbounded), or a solve that has not
+converged in ``NEWTON_MAX_STEPS`` Newton steps, reports ``failed``; the caller then runs the
+sweeps (``torch_irl.planning.soft``).
 """
 
 from __future__ import annotations
@@ -243,6 +245,23 @@ def _cpu64(t: torch.Tensor) -> np.ndarray:
     return t.detach().to(device="cpu", dtype=torch.float64).numpy()
 
 
+def _expected_decisions(system: PolicySystem, live: np.ndarray) -> float | None:
+    """max_s N(s), N = (I − P_π)⁻¹ 1 the expected number of decisions until termination
+    under π (a shortest path, γ = 1), from the factorisation; None where it cannot be
+    trusted: N not finite, below 1 at a live state (N = 1 + P_π N ≥ 1 there, so such a
+    solve is rounding noise), or so large that I − P_π is singular to float64's working
+    precision (N·ε ≥ 1, where 1 − 1/N rounds to 1). That is a policy that practically never
+    terminates, as the soft policy of a shortest path whose values are unbounded becomes
+    when its iterates grow: their solves then come out as noise, and a rate taken from them
+    could certify a point that is not a fixed point."""
+    n = system.solve(live.astype(np.float64))[live]
+    if n.size == 0:
+        return 1.0
+    if not (np.isfinite(n).all() and n.min() >= 0.5 and n.max() * np.finfo(np.float64).eps < 1):
+        return None
+    return max(1.0, float(n.max()))
+
+
 def local_table(mdp: TabularMDP) -> bool:
     """Whether a sparse LU of I − γP_π is cheap: in a sample of states, at most 1% of the
     entries reach a successor farther than √S + 1 states in index order, or those that do
@@ -387,7 +406,11 @@ def soft_newton(
             except ValueError:
                 failed = True
                 break
-            rate = 1 - 1 / max(1.0, float(system.solve(live.astype(np.float64)).max()))
+            decisions = _expected_decisions(system, live)
+            if decisions is None:
+                failed = True
+                break
+            rate = 1 - 1 / decisions
         if rule.observe(delta, size, rate=rate) or n >= max_iters:
             break
         if steps == NEWTON_MAX_STEPS:
