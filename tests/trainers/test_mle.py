@@ -213,31 +213,108 @@ def test_a_parameter_the_data_cannot_identify_is_named_not_tabulated_as_nan():
     assert "not identified" in table.format()
 
 
-def test_the_first_stage_against_counts_made_here():
-    world = bus_engine(n_bins=30, increments=(0.2, 0.5, 0.3))
-    policy = soft_value_iteration(world.mdp, world.true_reward).policy
-    panel = simulate_panel(
-        world.mdp, policy, n_units=15, n_periods=50, generator=torch.Generator().manual_seed(5)
-    )
-    counts, censored = [0, 0, 0], 0
+def _increments_made_here(panel: Panel, top: int) -> tuple[list[int], list[int]]:
+    """(observed increments' counts, censored transitions' counts by the bins m that were
+    left to the top one: the increment is at least m), from the panel's rows."""
+    counts, at_least = [0, 0, 0], [0, 0, 0]
     rows = list(zip(panel.unit.tolist(), panel.state.tolist(), panel.action.tolist(), strict=True))
     for (u, x, a), (u2, x2, _) in itertools.pairwise(rows):
         if u != u2:
             continue
         base = 0 if a == 1 else x
-        if x2 == 29 and base + 2 > 29:
-            censored += 1
-            continue
-        counts[x2 - base] += 1
+        if x2 == top and base + 2 > top:
+            at_least[top - base] += 1
+        else:
+            counts[x2 - base] += 1
+    return counts, at_least
+
+
+def test_the_first_stage_against_counts_made_here():
+    world = bus_engine(n_bins=90, increments=(0.2, 0.5, 0.3))
+    policy = soft_value_iteration(world.mdp, world.true_reward).policy
+    panel = simulate_panel(
+        world.mdp, policy, n_units=15, n_periods=50, generator=torch.Generator().manual_seed(5)
+    )
+    counts, at_least = _increments_made_here(panel, 89)
+    assert sum(at_least) == 0  # (the premise: no bus reaches the top bin)
     est = estimate_increments(panel, discount=world.mdp.discount)
-    assert est.counts.tolist() == counts and est.n_censored == censored
+    assert est.counts.tolist() == counts and est.n_censored == 0
     n = sum(counts)
     p = np.array(counts) / n
     np.testing.assert_allclose(est.increments.numpy(), p)
     np.testing.assert_allclose(est.std_errors.numpy(), np.sqrt(p * (1 - p) / n))
     dense = est.mdp.to_dense().numpy()
     assert dense[10, 0, 11] == pytest.approx(p[1]) and dense[10, 1, 2] == pytest.approx(p[2])
-    assert dense[29, 0, 29] == pytest.approx(1.0)  # the top bin absorbs
+    assert dense[89, 0, 89] == pytest.approx(1.0)  # the top bin absorbs
+
+
+def _censored_log_likelihood(free: np.ndarray, counts: list[int], at_least: list[int]) -> float:
+    """Σ_j d_j log p_j + Σ_m c_m log P(j ≥ m), p = (free, 1 − Σ free)."""
+    p = np.append(free, 1 - free.sum())
+    if (p <= 0).any():
+        return -np.inf
+    tail = np.cumsum(p[::-1])[::-1]  # P(j ≥ m)
+    return float(np.dot(counts, np.log(p)) + np.dot(at_least, np.log(tail)))
+
+
+def test_censored_increments_maximise_the_censored_likelihood():
+    # 8 bins: buses reach the top one, where an increment of 1 or 2 from bin 6 (or of 0, 1
+    # or 2 from bin 7) all read as bin 7. Leaving those transitions out kept bin 6's only
+    # where its increment was 0: p̂_0 0.326 against the truth 0.3, 7 standard errors off
+    # with 2,000 buses.
+    from scipy.optimize import minimize
+
+    truth = np.array([0.3, 0.6, 0.1])
+    world = bus_engine(n_bins=8, replacement_cost=60.0, increments=tuple(truth), discount=0.99)
+    policy = soft_value_iteration(world.mdp, world.true_reward).policy
+    panel = simulate_panel(
+        world.mdp, policy, n_units=1000, n_periods=12, generator=torch.Generator().manual_seed(0)
+    )
+    counts, at_least = _increments_made_here(panel, 7)
+    assert at_least[1] + at_least[2] > 500  # (the premise: censoring matters here)
+    est = estimate_increments(panel, discount=0.99)
+    assert est.counts.tolist() == counts and est.n_censored == sum(at_least)
+    assert est.n_transitions == sum(counts) + at_least[1] + at_least[2]
+
+    def loss(z):
+        return -_censored_log_likelihood(z, counts, at_least)
+
+    best = minimize(
+        loss,
+        np.array([0.3, 0.3]),
+        method="Nelder-Mead",
+        options={"xatol": 1e-12, "fatol": 1e-12, "maxiter": 4000},
+    )
+    p = np.append(best.x, 1 - best.x.sum())
+    np.testing.assert_allclose(est.increments.numpy(), p, atol=1e-7)
+    assert np.all(np.abs(est.increments.numpy() - truth) < 4 * est.std_errors.numpy())
+    # The standard errors: the inverse of the censored likelihood's observed information in
+    # (p_0, p_1), by central differences, p_2 = 1 − p_0 − p_1 through the delta method.
+    x, h = p[:2], 1e-5
+    hess = np.zeros((2, 2))
+    for i in range(2):
+        for j in range(2):
+            e_i, e_j = np.eye(2)[i] * h, np.eye(2)[j] * h
+            hess[i, j] = (
+                _censored_log_likelihood(x + e_i + e_j, counts, at_least)
+                - _censored_log_likelihood(x + e_i - e_j, counts, at_least)
+                - _censored_log_likelihood(x - e_i + e_j, counts, at_least)
+                + _censored_log_likelihood(x - e_i - e_j, counts, at_least)
+            ) / (4 * h * h)
+    cov = np.linalg.inv(-hess)
+    grad = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, -1.0]])
+    expected = np.sqrt(np.diag(grad @ cov @ grad.T))
+    np.testing.assert_allclose(est.std_errors.numpy(), expected, rtol=1e-4)
+
+
+def test_censored_mass_the_data_cannot_share_is_an_error():
+    # Bin 2 kept at 2 (an increment of 0); bin 8 of 10 kept into the top bin 9: an increment
+    # of 1 or 2, and no transition is observed to have either.
+    panel = Panel.from_arrays(
+        [0, 0, 1, 1], [0, 1, 0, 1], [2, 2, 8, 9], [0, 0, 0, 0], n_states=10, n_actions=2
+    )
+    with pytest.raises(ValueError, match="increments of 1 or more"):
+        estimate_increments(panel, discount=0.99)
 
 
 def test_bad_input_is_named():
@@ -269,6 +346,32 @@ def test_bad_input_is_named():
     with pytest.raises(ValueError, match="increment of 3"):
         jump = Panel.from_arrays([0, 0], [0, 1], [2, 5], [0, 0], n_states=10, n_actions=2)
         estimate_increments(jump, discount=0.99)
+
+
+def test_a_choice_recorded_in_a_terminal_state_is_refused():
+    # No choice is made in a terminal state: counted, its row added log(1/A) to the
+    # log-likelihood and one to the observations, with θ unchanged.
+    P = np.full((4, 3, 4), 0.25)
+    terminal = torch.tensor([False, False, False, True])
+    mdp = TabularMDP.from_dense(
+        torch.tensor(P),
+        torch.full((4,), 0.25, dtype=torch.float64),
+        discount=0.9,
+        terminal=terminal,
+    )
+    phi = torch.randn(4, 3, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    panel = Panel.from_arrays(
+        [0, 0, 0, 1, 1, 1],
+        [0, 1, 2, 0, 1, 2],
+        [0, 1, 3, 1, 2, 3],
+        [1, 0, 2, 0, 1, 0],
+        n_states=4,
+        n_actions=3,
+    )
+    with pytest.raises(
+        ValueError, match=r"2 observed choice\(s\) are in terminal states \(the first in state 3\)"
+    ):
+        MaximumLikelihoodIRL(mdp, phi, LinearReward(2), panel)
 
 
 def test_choice_data_groups_observations_by_cell():

@@ -151,12 +151,15 @@ class IncrementEstimate:
 
     Attributes:
         mdp: the bus dynamics with the estimated increments (the panel's start distribution).
-        increments: (J,) p̂_j = n_j / n.
-        std_errors: (J,) their multinomial standard errors √(p̂_j(1 − p̂_j)/n).
-        counts: (J,) n_j, the transitions with increment j.
-        n_transitions: n, the transitions counted.
-        n_censored: transitions into the top bin whose increment is not known (the top bin
-            absorbs), left out.
+        increments: (J,) p̂, the maximum-likelihood estimate with the censored transitions
+            (:func:`estimate_increments`); p̂_j = n_j / n where none is censored.
+        std_errors: (J,) their standard errors from the inverse information (the multinomial
+            √(p̂_j(1 − p̂_j)/n) where none is censored).
+        counts: (J,) n_j, the transitions whose increment j is observed.
+        n_transitions: n, the transitions the estimate uses: the observed increments and
+            the censored ones.
+        n_censored: transitions into the top bin whose increment is known only to be at
+            least the bins that were left to it (the top bin absorbs).
         method: ``"increments"``.
     """
 
@@ -177,10 +180,19 @@ def estimate_increments(
     dtype: torch.dtype = torch.float64,
 ) -> IncrementEstimate:
     """Estimate p by pooling the increments j = x' − x (kept) and j = x' (replaced) of the
-    panel's observed transitions.
+    panel's observed transitions, by maximum likelihood.
 
-    A transition into the top bin from within ``n_increments − 1`` bins of it is censored (its
-    increment may have been larger) and left out.
+    A transition into the top bin from a base b (x kept, 0 replaced) within ``n_increments −
+    1`` bins of it is censored: its increment is only known to be at least m = top − b. Its
+    likelihood is P(j ≥ m), so the estimate is the Kaplan-Meier one, the maximum of the
+    censored likelihood: with d_j the observed increments j and r_j the transitions known to
+    have an increment of at least j (observed ≥ j, or censored at m > j), the hazards
+    h_j = d_j / r_j give p̂_j = h_j Π_{i<j} (1 − h_i) (and p̂_{J−1} the mass left). Without
+    censoring p̂_j = d_j / n. Leaving the censored transitions out instead keeps those from
+    near the top only where their increment was small, and biases p̂ toward small
+    increments. The standard errors are the delta method's through the hazards, whose
+    estimates are independent with variances h_j(1 − h_j)/r_j (Greenwood's; the
+    multinomial ones without censoring).
 
     Args:
         panel: a panel with S = n bins and A = 2 actions (keep, replace).
@@ -190,7 +202,9 @@ def estimate_increments(
 
     Raises:
         ValueError: a panel with another number of actions, an increment outside
-            [0, J) (the data contradict the model: the row is named), or no transitions.
+            [0, J) (the data contradict the model: the row is named), no transitions, or
+            censored transitions whose mass the data cannot share among the larger
+            increments (none is known to reach them).
     """
     if panel.n_actions != 2:
         raise ValueError(
@@ -212,12 +226,14 @@ def estimate_increments(
             f"{int(jump[i])}, outside the model's 0..{n_increments - 1}"
         )
     censored = (next_state == top) & (base + n_increments - 1 > top)
-    used = jump[~censored]
-    if used.numel() == 0:
+    observed = jump[~censored]
+    if observed.numel() == 0:
         raise ValueError(f"{panel.source}: no uncensored transitions to estimate increments from")
-    counts = torch.bincount(used, minlength=n_increments)
-    n = int(counts.sum())
-    p = counts.to(dtype) / n
+    counts = torch.bincount(observed, minlength=n_increments)
+    # Censored at m: an increment of at least m = top − base (m ≥ 1 tells something).
+    at_least = torch.bincount((top - base)[censored], minlength=n_increments)
+    p, std_errors = _censored_increments(counts, at_least, dtype, panel.source)
+    n = int(counts.sum() + at_least[1:].sum())
     mdp = bus_transitions(
         panel.n_states,
         [float(v) for v in p],
@@ -228,8 +244,41 @@ def estimate_increments(
     return IncrementEstimate(
         mdp=mdp,
         increments=p,
-        std_errors=(p * (1 - p) / n).sqrt(),
+        std_errors=std_errors,
         counts=counts,
         n_transitions=n,
         n_censored=int(censored.sum()),
     )
+
+
+def _censored_increments(
+    counts: torch.Tensor, at_least: torch.Tensor, dtype: torch.dtype, source: str
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(p̂, standard errors) of increments observed ``counts[j]`` times and known to be at
+    least m ``at_least[m]`` times (:func:`estimate_increments`: the Kaplan-Meier estimate
+    and the delta method through its hazards)."""
+    d, c = counts.to(torch.float64), at_least.to(torch.float64)
+    # r_j: observed increments ≥ j, and censored ones known to be ≥ m > j.
+    at_risk = d.flip(0).cumsum(0).flip(0) + (c.flip(0).cumsum(0).flip(0) - c)
+    hazard = torch.where(at_risk > 0, d / at_risk.clamp(min=1), torch.zeros_like(d))
+    hazard[-1] = 1.0  # the largest increment the model allows takes the mass left
+    survive = torch.cat([torch.ones(1, dtype=torch.float64), (1 - hazard[:-1]).cumprod(0)])
+    unshared = (at_risk[:-1] == 0) & (survive[:-1] > 0)
+    if bool(unshared.any()):
+        j = int(unshared.nonzero()[0])
+        raise ValueError(
+            f"{source}: censored transitions put mass on increments of {j} or more, but "
+            f"none is observed to be {j} or more: the data cannot share it among them"
+        )
+
+    def increments(h: torch.Tensor) -> torch.Tensor:
+        alive = torch.cat([torch.ones(1, dtype=h.dtype), (1 - h[:-1]).cumprod(0)])
+        return h * alive
+
+    p = increments(hazard)
+    variance = hazard * (1 - hazard) / at_risk.clamp(min=1)
+    variance[-1] = 0.0
+    grad = torch.autograd.functional.jacobian(increments, hazard)
+    covariance = grad @ torch.diag(variance) @ grad.T
+    std_errors = covariance.diagonal().clamp(min=0).sqrt()
+    return p.to(dtype), std_errors.to(dtype)

@@ -280,8 +280,9 @@ class MaximumLikelihoodIRL(TrainingLoop[MLEResult]):
     Raises:
         TypeError: an argument of the wrong type, or a model or features of another dtype.
         ValueError: features of the wrong shape, data outside the MDP or taking an action
-            not allowed where it was taken, no observations, or observations that all take
-            one action (the likelihood then grows without bound).
+            not allowed where it was taken or in a terminal state (where no choice is
+            made), no observations, or observations that all take one action (the
+            likelihood then grows without bound).
     """
 
     #: The checkpoint: θ and the inner solve's warm start (besides the loop's step and
@@ -334,6 +335,14 @@ class MaximumLikelihoodIRL(TrainingLoop[MLEResult]):
         if not bool(allowed.all()):
             s, a = (int(v) for v in state_action[~allowed][0])
             raise ValueError(f"an observed choice takes action {a} in state {s}, not allowed there")
+        ended = mdp.terminal[state_action[:, 0]]
+        if bool(ended.any()):
+            n_ended = int(choices.counts[ended].sum())
+            raise ValueError(
+                f"{n_ended} observed choice(s) are in terminal states (the first in state "
+                f"{int(state_action[ended][0, 0])}), where no choice is made: leave those rows "
+                "out of the data, or make the state non-terminal"
+            )
         super().__init__(logger=logger)
         self.mdp, self.features, self.model = mdp, features, reward_model
         self.choices = choices
