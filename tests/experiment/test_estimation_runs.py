@@ -48,6 +48,10 @@ def test_the_shipped_config_writes_estimates_and_reads_its_own_panel_back(tmp_pa
     rows = metrics["estimates"]["estimates"]
     methods = {r["method"] for r in rows}
     assert methods == {"hessian", "bhhh", "sandwich", "cluster"}
+    for r in rows:  # the first method's estimates and standard errors, as docs/logging.md says
+        if r["method"] == rows[0]["method"]:
+            assert metrics[f"estimate/{r['name']}"] == pytest.approx(r["estimate"], rel=1e-12)
+            assert metrics[f"std_error/{r['name']}"] == pytest.approx(r["std_error"], rel=1e-12)
     assert (run / "estimates.csv").read_text().splitlines()[0] == (
         "name,estimate,std_error,z,p_value,ci_low,ci_high,method"
     )

@@ -59,8 +59,10 @@ class Estimation:
     transitions: str | None = None
 
     def summary(self) -> dict[str, Any]:
-        """The part of ``metrics.json``: the tables as data and the printed table."""
+        """The part of ``metrics.json``: ``estimate/<name>`` and ``std_error/<name>``
+        (:meth:`scalars`), the tables as data and the printed table."""
         return {
+            **self.scalars(),
             "estimates": tables_json(self.tables),
             "estimate_table": self.tables[0].format(),
             **({"counterfactuals": self.counterfactuals} if self.counterfactuals else {}),
