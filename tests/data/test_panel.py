@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import csv
 import random
+import re
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -224,6 +226,31 @@ def test_dataframe_input(tmp_path):
     frame.loc[4, "replace"] = float("nan")
     with pytest.raises(ValueError, match=r"row 4, column 'replace': missing value"):
         read_panel(frame, **COLUMNS, n_states=5, n_actions=3)
+
+
+def test_periods_beyond_int64_and_dates_are_refused_not_cast():
+    # A cast wrapped 2**63 + 5 to a negative period and saturated 1e30 (the rows then came
+    # out in another order); datetime64[ns] periods were read as nanoseconds since 1970, so
+    # that consecutive months were 2.6e15 apart and every row a segment of its own.
+    import pandas as pd
+
+    names = {"unit": "id", "time": "t", "state": "s", "action": "a"}
+
+    def frame(periods):
+        return pd.DataFrame({"id": ["a", "a"], "t": periods, "s": [0, 1], "a": [0, 1]})
+
+    for periods, said in (
+        ([1.0, 1e30], "row 1, column 't': 1e+30 is too large"),
+        (np.array([1, 2**63 + 5], dtype=np.uint64), "row 1, column 't': 9223372036854775813 is"),
+        (pd.date_range("2020-01-01", periods=2, freq="MS").astype("datetime64[ns]"), "a date"),
+        (pd.date_range("2020-01-01", periods=2, freq="MS").astype("datetime64[us]"), "a date"),
+    ):
+        with pytest.raises(ValueError, match=re.escape(said)):
+            read_panel(frame(periods), **names, n_states=2, n_actions=2)
+    fits = read_panel(
+        frame(np.array([7, 2**63 - 1], dtype=np.uint64)), **names, n_states=2, n_actions=2
+    )
+    assert fits.time.tolist() == [7, 2**63 - 1] and fits.state.tolist() == [0, 1]
 
 
 def test_units_gives_a_bootstrap_sub_panel(tmp_path):

@@ -13,6 +13,7 @@ The file format, column mapping, grids and every error are documented in
 from __future__ import annotations
 
 import csv
+import datetime
 import difflib
 import io
 import math
@@ -37,6 +38,7 @@ PARQUET_MISSING = (
 )
 
 _INTEGER = re.compile(r"[+-]?[0-9]+")
+_INT64_MAX = int(np.iinfo(np.int64).max)
 # A column of integers joined by newlines (the fast path for CSV text; anything else is
 # parsed value by value, which names the first bad one).
 _INTEGER_LINES = re.compile(r" *[+-]?[0-9]{1,18} *(?:\n *[+-]?[0-9]{1,18} *)*")
@@ -377,6 +379,12 @@ def _is_missing(value: object) -> bool:
 
 
 def _as_int(value: object) -> int:
+    if isinstance(value, np.datetime64 | np.timedelta64 | datetime.date | datetime.timedelta):
+        # (a datetime64[ns]'s .item() is an int, its nanoseconds since 1970)
+        raise _Bad(
+            f"{value} is a date or a duration, not an integer: number the periods "
+            "(months since the first, say), so that consecutive periods differ by 1"
+        )
     if isinstance(value, np.generic):
         value = value.item()  # NumPy scalars as Python ones (and their plain reprs)
     if isinstance(value, str):
@@ -438,10 +446,18 @@ def _unit_column(
 def _int_column(values: Any, lines: np.ndarray, src: _Source, column: str) -> torch.Tensor:
     """(R,) int64 from a column of strings, numbers or a NumPy array."""
     array = values if isinstance(values, np.ndarray) else None
-    if array is not None and array.dtype.kind in "iu":
+    # The casts below only where every value fits int64 (a cast wraps or saturates silently);
+    # other arrays (and dates) go through the checks of each value.
+    if array is not None and array.dtype.kind == "i":
+        return torch.from_numpy(array.astype(np.int64))
+    if (
+        array is not None
+        and array.dtype.kind == "u"
+        and (array.size == 0 or int(array.max()) <= _INT64_MAX)
+    ):
         return torch.from_numpy(array.astype(np.int64))
     if array is not None and array.dtype.kind == "f":
-        ok = np.isfinite(array) & (array == np.floor(array))
+        ok = np.isfinite(array) & (array == np.floor(array)) & (np.abs(array) < 2.0**63)
         if bool(ok.all()):
             return torch.from_numpy(array.astype(np.int64))
     if isinstance(values, list) and values and isinstance(values[0], str):
@@ -457,7 +473,10 @@ def _int_column(values: Any, lines: np.ndarray, src: _Source, column: str) -> to
         except _Bad as err:
             raise ValueError(f"{src.at(int(lines[i]), column)}: {err}") from None
         except OverflowError:
-            raise ValueError(f"{src.at(int(lines[i]), column)}: {value!r} is too large") from None
+            plain = value.item() if isinstance(value, np.generic) else value
+            raise ValueError(
+                f"{src.at(int(lines[i]), column)}: {plain!r} is too large (beyond int64)"
+            ) from None
     return torch.from_numpy(out)
 
 
