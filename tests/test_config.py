@@ -168,6 +168,11 @@ def test_an_override_changes_only_the_key_it_names_not_the_aliases_of_its_sectio
             r"world: slip must lie in \[0, 1\]",
         ),
         (
+            BASE.replace("  layout", "  goal_reward: .nan\n  layout"),
+            [],
+            r"world: goal_reward must be finite, got nan",
+        ),
+        (
             BASE + "expert:\n  demos_file: nowhere.npz\n",
             [],
             r"expert\.demos_file: no demonstration file",

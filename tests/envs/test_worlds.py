@@ -81,6 +81,26 @@ def test_gridworld_bad_maps(layout, match):
         gridworld(layout=layout)
 
 
+def test_rewards_and_costs_that_are_not_finite_are_named():
+    # (they surfaced as "reward[0, 0] is not finite" deep in the first planner call)
+    nan, inf = float("nan"), float("inf")
+    cells = torch.zeros(2, 2, dtype=torch.float64)
+    cells[1, 0] = nan
+    for kwargs, said in (
+        ({"goal_reward": nan}, "goal_reward must be finite, got nan"),
+        ({"step_cost": inf}, "step_cost must be finite, got inf"),
+        ({"cell_rewards": cells}, r"cell_rewards\[1, 0\] is not finite: nan"),
+        (
+            {"macro_cells": 1, "macro_rewards": [-inf]},
+            r"macro_rewards\[0\] must be finite, got -inf",
+        ),
+    ):
+        with pytest.raises(ValueError, match=said):
+            gridworld(layout=["..", ".G"], **kwargs)
+    with pytest.raises(ValueError, match="crash_cost must be finite, got nan"):
+        drone_world(layout=DRONE_MAP, crash_cost=nan)
+
+
 def test_gridworld_needs_exactly_one_of_size_and_layout():
     with pytest.raises(ValueError, match="exactly one"):
         gridworld()

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 
 from torch_irl.data.panel import Panel
-from torch_irl.envs.world import World
+from torch_irl.envs.world import World, check_finite
 from torch_irl.mdp import TabularMDP
 
 __all__ = [
@@ -121,9 +121,7 @@ def bus_engine(
         ValueError: a bad number of bins, increments that are not a distribution, or
             non-finite costs.
     """
-    for name, value in (("theta_1", theta_1), ("replacement_cost", replacement_cost)):
-        if not math.isfinite(value):
-            raise ValueError(f"{name} must be finite, got {value}")
+    check_finite(theta_1=theta_1, replacement_cost=replacement_cost)
     mdp = bus_transitions(n_bins, increments, discount=discount, dtype=dtype)
     x = torch.arange(n_bins, dtype=dtype)
     features = torch.zeros(n_bins, 2, 2, dtype=dtype)

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import torch
 
 from torch_irl.envs.grid import check_layout, step_cells
-from torch_irl.envs.world import World
+from torch_irl.envs.world import World, check_finite
 from torch_irl.mdp import TabularMDP
 from torch_irl.planning import proper_policy
 
@@ -86,7 +86,8 @@ def drone_world(
 
     Raises:
         ValueError: a bad map (unknown character with row and column, not exactly one P, D
-            and B), or a given map where some state cannot reach the drop-off.
+            and B), a given map where some state cannot reach the drop-off, or a cost that is
+            not finite.
     """
     if layout is not None:
         return _build(
@@ -126,6 +127,7 @@ def _build(
         raise ValueError(f"wind must lie in [0, 1], got {wind}")
     if not 0.0 <= shooter_strength <= 1.0:
         raise ValueError(f"shooter_strength must lie in [0, 1], got {shooter_strength}")
+    check_finite(step_cost=step_cost, crash_cost=crash_cost)
 
     def find(mark: str) -> list[tuple[int, int]]:
         return [(r, c) for r, row in enumerate(layout) for c, ch in enumerate(row) if ch == mark]

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 
 from torch_irl.envs.grid import ACTION_NAMES, check_layout, step_cells
-from torch_irl.envs.world import World
+from torch_irl.envs.world import World, check_finite
 from torch_irl.features import macro_cell_features, one_hot_features
 from torch_irl.mdp import TabularMDP
 from torch_irl.memory import check_memory
@@ -86,9 +86,11 @@ def gridworld(
 
     Raises:
         ValueError: both or neither of ``size`` and ``layout``, a bad map (the character, row
-            and column are named), a slip outside [0, 1], ``cell_rewards`` of the wrong
-            shape, ``macro_cells`` outside [1, min(rows, cols)], or more than one of
-            ``macro_cells``, ``goal_distance`` and ``goal_entry``.
+            and column are named), a slip outside [0, 1], a reward that is not finite
+            (``goal_reward``, ``step_cost``, an entry of ``cell_rewards`` or
+            ``macro_rewards``), ``cell_rewards`` of the wrong shape, ``macro_cells`` outside
+            [1, min(rows, cols)], or more than one of ``macro_cells``, ``goal_distance`` and
+            ``goal_entry``.
     """
     if (size is None) == (layout is None):
         raise ValueError("give exactly one of size and layout")
@@ -127,6 +129,9 @@ def gridworld(
         )
     if not 0.0 <= slip <= 1.0:
         raise ValueError(f"slip must lie in [0, 1], got {slip}")
+    check_finite(goal_reward=goal_reward, step_cost=step_cost)
+    if macro_rewards is not None:
+        check_finite(**{f"macro_rewards[{i}]": float(w) for i, w in enumerate(macro_rewards)})
     if goal_absorbing and goal_terminal:
         raise ValueError("goal_absorbing needs goal_terminal false (a terminal goal ends there)")
     # The map as an (rows, cols) array of character codes (check_layout made it rectangular).
@@ -180,6 +185,10 @@ def gridworld(
                 f"cell_rewards must have shape (rows, cols) = ({n_rows}, {n_cols}), "
                 f"got {tuple(cell_rewards.shape)}"
             )
+        bad = ~torch.isfinite(cell_rewards)
+        if bool(bad.any()):
+            r, c = (int(i) for i in bad.nonzero()[0])
+            raise ValueError(f"cell_rewards[{r}, {c}] is not finite: {float(cell_rewards[r, c])}")
         reward = cell_rewards.to(dtype)[cell_rows, cell_cols]
     else:
         reward = goal_reward * enters_goal - step_cost

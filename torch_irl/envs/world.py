@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -9,7 +10,7 @@ import torch
 
 from torch_irl.mdp import TabularMDP
 
-__all__ = ["World"]
+__all__ = ["World", "check_finite"]
 
 
 @dataclass(frozen=True)
@@ -38,3 +39,15 @@ class World:
     layout: list[str] | None = None
     action_names: tuple[str, ...] = ()
     info: dict[str, Any] = field(default_factory=dict)
+
+
+def check_finite(**values: float) -> None:
+    """Refuse a world's reward or cost given as NaN or an infinity, naming it (such a value
+    would surface only later, as a non-finite reward deep in a planner).
+
+    Raises:
+        ValueError: a value that is not a finite number.
+    """
+    for name, value in values.items():
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {value}")
