@@ -177,6 +177,48 @@ def test_expert_initialisation_and_its_errors():
             TDConfig(**kwargs)
 
 
+def test_no_logged_step_is_without_episodes():
+    # One-step episodes on 8 lanes, 3 episodes a step: one batched step completes 8, and
+    # the two steps after it had none to report (their means were NaN; 40 of 66 steps).
+    # A start distribution with a terminal state does it on one lane.
+    P = np.zeros((2, 2, 2))
+    P[0, 0, 1] = P[0, 1, 0] = 1.0
+    P[1, :, 1] = 1.0
+    reward = torch.tensor([[1.0, 0.0], [0.0, 0.0]], dtype=torch.float64)
+    for start, lanes, per_step in (([1.0, 0.0], 8, 3), ([0.5, 0.5], 1, None)):
+        mdp = TabularMDP.from_dense(
+            torch.tensor(P),
+            torch.tensor(start, dtype=torch.float64),
+            discount=0.9,
+            terminal=torch.tensor([False, True]),
+        )
+        config = TDConfig(
+            epsilon=0.1,
+            alpha=0.5,
+            n_episodes=200,
+            max_episode_steps=10,
+            n_parallel=lanes,
+            episodes_per_step=per_step,
+        )
+        logged: list[tuple[int, dict[str, float]]] = []
+        trainer = QLearning(
+            mdp,
+            reward,
+            config=config,
+            generator=torch.Generator().manual_seed(0),
+            logger=lambda step, metrics, into=logged: into.append((step, metrics)),
+        )
+        result = trainer.fit()
+        counts = [0] + [int(m["train/episodes"]) for _, m in logged]
+        returns = result.episode_returns.tolist()
+        each = per_step or lanes
+        for (step, metrics), before, after in zip(logged, counts[:-1], counts[1:], strict=True):
+            # (step k ends once k·each episodes have; the last at ⌈200 / each⌉)
+            assert after > before and step == (-(-200 // each) if after == 200 else after // each)
+            assert metrics["train/episode_return"] == pytest.approx(np.mean(returns[before:after]))
+        assert counts[-1] == 200 and result.n_steps == trainer.total_steps
+
+
 @pytest.mark.parametrize("cls", [SARSA, QLearning])
 def test_resume_mid_episode_is_exact(cls):
     world = gridworld(layout=["S...", ".#..", "...G"], slip=0.2, step_cost=0.1)

@@ -350,14 +350,20 @@ class TemporalDifference(TrainingLoop[TDResult]):
 
     def _step(self) -> dict[str, float]:
         """Run lanes until ``episodes_per_step`` more episodes have completed; ``fit``
-        steps until every episode has run."""
+        steps until every episode has run. Step k ends once k·``episodes_per_step``
+        episodes have completed; where one batched step completes more (many lanes ending
+        at once, or episodes that start in a terminal state), the steps whose episodes it
+        completed end with it, and the step counter moves past them (no step is left
+        without episodes)."""
         start = time.perf_counter()
         first, env_before = len(self.returns), self.env_steps
-        goal = min(self.config.n_episodes, (self.step + 1) * self._per_step)
+        n_episodes, per_step = self.config.n_episodes, self._per_step
+        goal = min(n_episodes, max((self.step + 1) * per_step, first + 1))
         while len(self.returns) < goal:
             self._batched_step()
         seconds = time.perf_counter() - start
-        self.step += 1
+        n = len(self.returns)
+        self.step = max(self.step + 1, self.total_steps if n >= n_episodes else n // per_step)
         returns = self.returns[first:]
         return {
             "train/episode_return": float(np.mean(returns)),
