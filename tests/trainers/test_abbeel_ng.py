@@ -4,11 +4,13 @@ learning on a macro-cell gridworld, exact resume, and bad inputs."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
 
-from torch_irl import rollout, state_visitation, value_iteration
+from torch_irl import Demonstrations, rollout, state_visitation, value_iteration
 from torch_irl.envs import gridworld
 from torch_irl.metrics import expected_return
 from torch_irl.trainers import AbbeelNgConfig, AbbeelNgProjection
@@ -139,3 +141,35 @@ def test_bad_inputs():
         AbbeelNgConfig(epsilon=-1.0)
     with pytest.raises(ValueError, match="planner must be"):
         AbbeelNgConfig(planner="soft")  # type: ignore[arg-type]
+    # (a NaN μ_E surfaced as "reward[0, 0] is not finite" in the first plan; demonstrations
+    # of no decisions gave μ_E = 0 and a run toward it)
+    with pytest.raises(ValueError, match="must be finite: entry 3 is inf"):
+        AbbeelNgProjection(mdp, world.features, mu.index_fill(0, torch.tensor([3]), math.inf))
+    empty = Demonstrations(
+        torch.zeros(3, 1, dtype=torch.long),
+        torch.zeros(3, 0, dtype=torch.long),
+        torch.zeros(3, dtype=torch.long),
+    )
+    with pytest.raises(ValueError, match="no decisions"):
+        AbbeelNgProjection(mdp, world.features, empty)
+
+
+def test_a_budget_that_ends_where_the_rule_holds_reports_convergence():
+    # The rule was tested only when the next iteration began, so a run whose last budgeted
+    # iteration brought ‖μ_E − μ̄‖₂ below ε said "> ε" and converged False.
+    world = _world()
+    expert = value_iteration(world.mdp, world.true_reward).policy
+    mu_e = state_visitation(world.mdp, expert) @ world.features
+    free = AbbeelNgProjection(
+        world.mdp, world.features, mu_e, config=AbbeelNgConfig(epsilon=0.0, max_steps=6)
+    ).fit()
+    reached, before = (free.history[i]["abbeel_ng/distance"] for i in (-1, -2))
+    assert reached < before  # (the premise: step 6 gains)
+    result = AbbeelNgProjection(
+        world.mdp,
+        world.features,
+        mu_e,
+        config=AbbeelNgConfig(epsilon=(reached + before) / 2, max_steps=6),
+    ).fit()
+    assert result.converged and result.n_steps == 6 and len(result.history) == 6
+    assert result.status.startswith(f"converged: ‖μ_E − μ̄‖₂ = {reached:.3e} ≤ ε")

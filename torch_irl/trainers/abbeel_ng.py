@@ -155,7 +155,8 @@ class AbbeelNgProjection(TrainingLoop[AbbeelNgResult]):
 
     Raises:
         ValueError: an MDP with a horizon or γ = 1, features of the wrong shape, μ_E of the
-            wrong length, demonstrations outside the MDP.
+            wrong length or not finite, demonstrations outside the MDP or without a
+            decision.
         TypeError: an argument of the wrong type, or features of another dtype than the
             MDP's.
     """
@@ -187,6 +188,11 @@ class AbbeelNgProjection(TrainingLoop[AbbeelNgResult]):
         n_features = features.shape[-1]
         if isinstance(demos, Demonstrations):
             demos.validate(mdp)
+            if int(demos.lengths.sum()) == 0:
+                raise ValueError(
+                    "the demonstrations have no decisions (every trajectory has length 0): "
+                    "their feature expectations would be 0"
+                )
             start = demos.start_distribution(mdp.n_states, dtype=mdp.dtype).to(mdp.device)
             mdp = mdp.replace(initial=start)
             flat = demos.visitation(mdp, state_action=features.ndim == 3).reshape(-1)
@@ -197,6 +203,13 @@ class AbbeelNgProjection(TrainingLoop[AbbeelNgResult]):
             raise ValueError(
                 f"the expert's feature expectations must have {n_features} entries (one per "
                 f"feature), got shape {tuple(expert.shape)}"
+            )
+        bad = ~torch.isfinite(expert)
+        if bool(bad.any()):
+            i = int(bad.nonzero()[0])
+            raise ValueError(
+                f"the expert's feature expectations must be finite: entry {i} is "
+                f"{float(expert[i])}"
             )
         super().__init__(logger=logger)
         self.mdp = mdp
@@ -254,9 +267,13 @@ class AbbeelNgProjection(TrainingLoop[AbbeelNgResult]):
         self.mus.append(mu)
         self.visits.append(self._states(visitation))
         self.step += 1
+        distance = float(torch.linalg.vector_norm(self.expert - self.mu_bar))
+        # (the rule holds already: an iteration more would only find t ≤ ε, and a step
+        # budget ending here would report the run as not converged)
+        self.converged = distance <= self.config.epsilon
         metrics.update(
             {
-                "abbeel_ng/distance": float(torch.linalg.vector_norm(self.expert - self.mu_bar)),
+                "abbeel_ng/distance": distance,
                 "abbeel_ng/policy_distance": float(torch.linalg.vector_norm(self.expert - mu)),
                 "abbeel_ng/alpha": alpha,
                 "abbeel_ng/n_policies": float(len(self.policies)),
