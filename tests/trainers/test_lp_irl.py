@@ -4,6 +4,8 @@ every bad input."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -185,6 +187,12 @@ def test_bad_inputs():
     soft = torch.full((mdp.n_states, mdp.n_actions), 0.25, dtype=torch.float64)
     with pytest.raises(ValueError, match=r"deterministic expert policy, but state 0"):
         lp_irl(mdp, soft)
+    # (a row of NaN passed the one-hot test, whose comparisons with NaN are False, and
+    # was read as action 0)
+    unknown = value_iteration(mdp, world.true_reward).policy.clone()
+    unknown[3] = math.nan
+    with pytest.raises(ValueError, match=r"but state 3 has π = \[nan"):
+        lp_irl(mdp, unknown)
     actions = value_iteration(mdp, world.true_reward).policy.argmax(-1)
     with pytest.raises(ValueError, match="r_max must be positive"):
         lp_irl(mdp, actions, r_max=0.0)

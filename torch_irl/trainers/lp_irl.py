@@ -103,7 +103,9 @@ def deterministic_actions(mdp: TabularMDP, policy: torch.Tensor) -> torch.Tensor
     elif policy.ndim == 2 and tuple(policy.shape) == (mdp.n_states, mdp.n_actions):
         actions = policy.argmax(-1)
         one_hot = torch.nn.functional.one_hot(actions, mdp.n_actions).to(policy.dtype)
-        off = ((policy - one_hot).abs().amax(-1) > _ONE_HOT_ATOL) & decides.any(-1)
+        # (written so that NaN counts as off: a comparison with NaN is False)
+        close = ((policy - one_hot).abs() <= _ONE_HOT_ATOL).all(-1)
+        off = ~close & decides.any(-1)
         if bool(off.any()):
             s = int(off.nonzero()[0])
             probs = [round(float(p), 4) for p in policy[s]]
