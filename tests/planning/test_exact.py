@@ -502,3 +502,26 @@ def test_shortest_path_iterations_estimate_their_rate():
     assert float((res.values - exact).abs().max()) <= 1e-9 * scale
     ev = policy_evaluation(world.mdp, world.true_reward, res.policy, method="iterative")
     assert ev.converged and float((ev.values - exact).abs().max()) <= 1e-9 * scale
+
+
+def test_a_slow_state_hidden_behind_a_fast_one_does_not_stop_value_iteration_early():
+    # State 0 ends with probability 1/2 a step, state 1 with 1e-6 for a reward of −1e-11:
+    # the sweeps' steps halve until they are below tol, state 1's 1e-11 a sweep unseen, and
+    # its value after 34 sweeps was −3.5e-10 where the linear solve gives −1e-5.
+    from torch_irl import value_iteration
+
+    P = torch.zeros(3, 1, 3, dtype=torch.float64)
+    P[0, 0, 0] = P[0, 0, 2] = 0.5
+    P[1, 0, 1], P[1, 0, 2] = 1 - 1e-6, 1e-6
+    P[2, 0, 2] = 1.0
+    reward = torch.tensor([[-1.0], [-1e-11], [0.0]], dtype=torch.float64)
+    mdp = TabularMDP.from_dense(
+        P,
+        torch.tensor([0.5, 0.5, 0.0], dtype=torch.float64),
+        discount=1.0,
+        terminal=torch.tensor([False, False, True]),
+    )
+    exact = np.linalg.solve(np.eye(2) - P[:2, 0, :2].numpy(), reward[:2, 0].numpy())
+    res = value_iteration(mdp, reward)
+    assert res.converged
+    np.testing.assert_allclose(as_numpy(res.values)[:2], exact, rtol=1e-9, atol=0)

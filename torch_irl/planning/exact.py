@@ -78,8 +78,11 @@ def value_iteration(
     policy iteration start from the greedy policy, each policy evaluated exactly (a dense
     solve) and one backup of its values tested by the same stopping rule, all in float64
     whatever the MDP's dtype: where it holds, those values are returned (``converged``
-    True), optimal to ``tol``; where not, the sweeps go on. Sweeps that end at
-    ``max_iters`` short of the rule warn.
+    True), optimal to ``tol``; where not, the sweeps go on. At γ = 1 the sweeps' rate is
+    an estimate, which a slowly terminating state can fool: where they stop on such an MDP,
+    the same rounds check them with the rate of each policy's expected numbers of decisions
+    (``_checked_shortest_path``), and the values they certify are returned. Sweeps that end
+    at ``max_iters`` short of the rule warn.
 
     Args:
         mdp: the MDP.
@@ -115,7 +118,8 @@ def value_iteration(
     # The check's values are rounded to the MDP's dtype: they meet tol less that rounding
     # (a float32 MDP's tol below its ε is left to the sweeps, which say where they stop).
     check_tol = tol if mdp.dtype == torch.float64 else tol - torch.finfo(mdp.dtype).eps
-    check = mdp.discount < 1 and use_exact(mdp, "auto") and check_tol > 0
+    small = use_exact(mdp, "auto") and check_tol > 0
+    check = mdp.discount < 1 and small
     next_check = CHECK_FIRST_SWEEP
     n = 0
     for n in range(1, max_iters + 1):
@@ -124,6 +128,10 @@ def value_iteration(
         stop = rule.done(v_new, v)
         v = v_new
         if stop:
+            if rule.converged and mdp.discount == 1 and small:
+                certified = _checked_shortest_path(mdp, r, q, check_tol)
+                if certified is not None:
+                    v = certified
             break
         if check and n == next_check:
             next_check *= 2
@@ -175,6 +183,37 @@ def _checked_greedy(
         q_pi = q_backup(wide, r, v_pi)
         v_next = hard_values(wide, q_pi)
         if Stopping(wide, tol).done(v_next, v_pi):
+            return v_next.to(mdp.dtype)
+        policy = greedy_policy(q_pi)
+    return None
+
+
+def _checked_shortest_path(
+    mdp: TabularMDP, r: torch.Tensor, q: torch.Tensor, tol: float
+) -> torch.Tensor | None:
+    """At γ = 1 the sweeps stop by a rate estimated from their last steps, which a state
+    that terminates slowly hides behind faster ones (a step of 1e-11 a sweep for a million
+    sweeps reads as converged): up to ``CHECK_ROUNDS`` rounds of policy iteration from the
+    greedy policy of ``q``, each policy's values and expected numbers of decisions
+    N = (I − P_π)⁻¹1 solved exactly; the first values whose backup moves them by δ with
+    (max N − 1)·δ ≤ tol·max(1, ‖V‖) (the bound of ``Stopping`` at the policy's rate, as
+    Newton's method takes it), in the MDP's dtype, or None (the sweeps' values then stand:
+    an improper greedy policy, as ties on a cycle of zero reward can give, or a system that
+    cannot be solved accurately)."""
+    wide = _wide(mdp)
+    r = r.to(torch.float64)
+    ones = torch.ones(mdp.n_states, mdp.n_actions, dtype=torch.float64, device=mdp.device)
+    policy = greedy_policy(q.to(torch.float64))
+    for _ in range(CHECK_ROUNDS):
+        try:
+            v_pi = _solve_values(wide, r, policy)
+            decisions = float(_solve_values(wide, ones, policy).max())
+        except ValueError:
+            return None
+        q_pi = q_backup(wide, r, v_pi)
+        v_next = hard_values(wide, q_pi)
+        delta = float((v_next - v_pi).abs().max())
+        if max(0.0, decisions - 1) * delta <= tol * max(1.0, float(v_next.abs().max())):
             return v_next.to(mdp.dtype)
         policy = greedy_policy(q_pi)
     return None
