@@ -208,8 +208,7 @@ class AbbeelNgProjection(TrainingLoop[AbbeelNgResult]):
         if bool(bad.any()):
             i = int(bad.nonzero()[0])
             raise ValueError(
-                f"the expert's feature expectations must be finite: entry {i} is "
-                f"{float(expert[i])}"
+                f"the expert's feature expectations must be finite: entry {i} is {float(expert[i])}"
             )
         super().__init__(logger=logger)
         self.mdp = mdp
