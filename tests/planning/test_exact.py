@@ -525,3 +525,30 @@ def test_a_slow_state_hidden_behind_a_fast_one_does_not_stop_value_iteration_ear
     res = value_iteration(mdp, reward)
     assert res.converged
     np.testing.assert_allclose(as_numpy(res.values)[:2], exact, rtol=1e-9, atol=0)
+
+
+def test_a_slow_state_hidden_behind_a_fast_one_does_not_stop_soft_value_iteration_early():
+    # The same chain, one action: the soft values are the policy's values; the sweeps
+    # stopped at −3.5e-10 for state 1, and Newton's method from there checks and corrects.
+    from torch_irl import soft_value_iteration
+
+    P = torch.zeros(3, 1, 3, dtype=torch.float64)
+    P[0, 0, 0] = P[0, 0, 2] = 0.5
+    P[1, 0, 1], P[1, 0, 2] = 1 - 1e-6, 1e-6
+    P[2, 0, 2] = 1.0
+    reward = torch.tensor([[-1.0], [-1e-11], [0.0]], dtype=torch.float64, requires_grad=True)
+    mdp = TabularMDP.from_dense(
+        P,
+        torch.tensor([0.5, 0.5, 0.0], dtype=torch.float64),
+        discount=1.0,
+        terminal=torch.tensor([False, False, True]),
+    )
+    system = np.eye(2) - P[:2, 0, :2].numpy()
+    exact = np.linalg.solve(system, reward.detach()[:2, 0].numpy())
+    res = soft_value_iteration(mdp, reward)
+    assert res.converged
+    np.testing.assert_allclose(as_numpy(res.values)[:2], exact, rtol=1e-9, atol=0)
+    # Its gradient: the expected visits until termination from the start distribution.
+    (mdp.initial @ res.values).backward()
+    visits = np.linalg.solve(system.T, np.array([0.5, 0.5]))
+    np.testing.assert_allclose(as_numpy(reward.grad)[:2, 0], visits, rtol=1e-9)

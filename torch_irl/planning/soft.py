@@ -55,6 +55,7 @@ from torch_irl.planning.newton import (
     newton_adjoint,
     policy64,
     soft_newton,
+    use_dense,
 )
 from torch_irl.planning.visitation import discounted_occupancy, finite_occupancy
 
@@ -191,6 +192,24 @@ class _SoftFixedPoint(torch.autograd.Function):
                 mdp, reward, temperature, tol, max_iters, values, accelerate
             )
             done = v, q, log_pi, spent + n, converged
+            if converged and solver == "sweeps" and mdp.discount == 1 and use_dense(mdp):
+                # A shortest path's sweeps stop by an estimated rate, which a slowly
+                # terminating state can fool: Newton's method from their values checks
+                # the stop with the rate of the policy's expected numbers of decisions (one
+                # factorisation and one backup where it holds) and corrects it where not.
+                sol = soft_newton(
+                    mdp,
+                    reward,
+                    temperature=temperature,
+                    tol=tol,
+                    max_iters=max_iters,
+                    values=v,
+                    sweeps=0,
+                )
+                if sol.converged:
+                    done = sol.values, sol.q_values, sol.log_policy, n + sol.n_iters, True
+                    ctx.system, ctx.dense, solver = sol.system, sol.dense, "newton"
+                    info.update(newton_steps=sol.newton_steps)
         v, q, log_pi, n, converged = done
         info.update(n_iters=n, converged=converged, solver=solver)
         ctx.mdp, ctx.temperature, ctx.tol, ctx.max_iters = mdp, temperature, tol, max_iters
