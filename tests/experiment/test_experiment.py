@@ -223,7 +223,7 @@ def _events(run: Path):
     """The run's TensorBoard events (accumulator and tags) and its trainer history."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    acc = EventAccumulator(str(run / "tensorboard"), size_guidance={"images": 0})
+    acc = EventAccumulator(str(run / "tensorboard"), size_guidance={"images": 0, "histograms": 0})
     acc.Reload()
     history = torch.load(run / "checkpoint.pt", weights_only=True)["trainer"]["history"]
     return acc, acc.Tags(), history
@@ -269,6 +269,29 @@ def test_tensorboard_events_hold_the_documented_tags(tmp_path):
     glossary = (ROOT / "docs" / "logging.md").read_text()
     for tag in tags["scalars"] + tags["images"]:
         assert f"`{tag}`" in glossary, tag
+
+
+def test_histograms_images_and_evaluations_come_at_their_own_steps(tmp_path):
+    # They were written only where a chunk of checkpoint_every steps ended: with
+    # checkpoints every 7 steps, histograms every 5 came at 7, 14, 21, ...
+    args = _args(
+        ROOT / "configs" / "gridworld_maxent.yaml",
+        tmp_path / "run",
+        "trainer.max_steps=12",
+        "trainer.tol=0",
+        "logging.checkpoint_every=7",
+        "logging.histogram_every=5",
+        "logging.image_every=4",
+        "evaluation.every=6",
+        "evaluation.n_episodes=10",
+    )
+    assert train_main(args) == 0
+    acc, _, _ = _events(tmp_path / "run")
+    assert [e.step for e in acc.Histograms("params/weight")] == [5, 10, 12]  # 12: the end
+    assert [e.step for e in acc.Images("images/learned_reward")] == [4, 8, 12]
+    assert [e.step for e in acc.Scalars("eval/evd")] == [6, 12]
+    checkpoint = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    assert checkpoint["trainer"]["step"] == 12
 
 
 @pytest.mark.parametrize(

@@ -484,9 +484,16 @@ def _train_and_evaluate(current: _Run, logger: RunLogger) -> dict[str, Any]:
     setup, run_dir, resolved = current.setup, current.run_dir, current.resolved
     log = setup.config.logging
     trainer = setup.trainer
-    chunk = max(1, log.checkpoint_every)
+    every = max(1, log.checkpoint_every)
+    # The chunks end at each multiple of checkpoint_every, histogram_every, image_every and
+    # evaluation.every, so that each is logged at its own steps (a trainer whose step
+    # counter moves by more than one, as the model-free ones can, crosses them instead).
+    cadences = [
+        c for c in (every, log.histogram_every, log.image_every, setup.config.evaluation.every) if c
+    ]
     while not trainer.done:
         before = trainer.step
+        chunk = min((before // c + 1) * c for c in cadences) - before
         try:
             trainer.fit(steps=chunk)
         except TrainingDiverged:  # keep the parameters the trainer fell back to
@@ -497,8 +504,9 @@ def _train_and_evaluate(current: _Run, logger: RunLogger) -> dict[str, Any]:
                 f"{type(trainer).__name__}.fit(steps={chunk}) made no progress at step "
                 f"{before}: a trainer must take a step or be done"
             )
-        current.checkpoint()
         step = trainer.step
+        if trainer.done or step // every > before // every:
+            current.checkpoint()
         if trainer.done:  # the final histograms and images follow below
             break
         if log.histogram_every and step // log.histogram_every > before // log.histogram_every:
