@@ -124,6 +124,11 @@ def _write(path, **arrays):
         (dict(actions=np.array([[2, 7]])), "trajectory 0, step 1: action 7 is out of range"),
         (dict(actions=np.array([[2, 0]])), "probability 0"),
         (dict(states=np.array([[0.0, 1.0, 2.0]])), "states must be integers"),
+        # (the cast to int64 wrapped it to −1, before the check of the integers' range)
+        (
+            dict(states=np.array([[0, 2**64 - 1, 2]], dtype=np.uint64)),
+            r"states\[0, 1\] is 18446744073709551615, beyond int64",
+        ),
     ],
 )
 def test_bad_demo_files(tmp_path, arrays, match):
@@ -133,6 +138,14 @@ def test_bad_demo_files(tmp_path, arrays, match):
     with pytest.raises(ValueError, match=match) as info:
         Demonstrations.load(path, mdp=world.mdp)
     assert "bad.npz" in str(info.value)
+
+
+def test_a_demo_file_of_another_byte_order_reads_as_its_values(tmp_path):
+    # (big-endian integers are integers: they were refused by torch's from_numpy)
+    path = tmp_path / "big.npz"
+    _write(path, states=np.array([[0, 1, 2]], dtype=">i8"), actions=np.array([[2, 2]], dtype=">i4"))
+    demos = Demonstrations.load(path, mdp=gridworld(layout=["...", "..G"]).mdp)
+    assert demos.states.tolist() == [[0, 1, 2]] and demos.actions.tolist() == [[2, 2]]
 
 
 def test_missing_and_unreadable_files(tmp_path):

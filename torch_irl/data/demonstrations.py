@@ -293,15 +293,22 @@ class Demonstrations:
             raise ValueError(f"{path}: format_version {int(version)}, expected {FORMAT_VERSION}")
         try:
             tensors = {
-                k: torch.from_numpy(np.asarray(arrays[k])).to(torch.int64)
-                for k in ("states", "actions", "lengths")
+                k: _int64(k, np.asarray(arrays[k])) for k in ("states", "actions", "lengths")
             }
-            for k in ("states", "actions", "lengths"):
-                if not np.issubdtype(arrays[k].dtype, np.integer):
-                    raise TypeError(f"{k} must be integers, got {arrays[k].dtype}")
             demos = cls(**tensors)
             if mdp is not None:
                 demos.validate(mdp)
         except (TypeError, ValueError) as err:
             raise ValueError(f"{path}: {err}") from err
         return demos
+
+
+def _int64(key: str, array: np.ndarray) -> torch.Tensor:
+    """An integer array of a demonstration file as int64, checked before the cast (which
+    would wrap an unsigned value above 2⁶³ − 1 to a negative one); any byte order."""
+    if not np.issubdtype(array.dtype, np.integer):
+        raise TypeError(f"{key} must be integers, got {array.dtype}")
+    if array.dtype.kind == "u" and array.size and int(array.max()) > np.iinfo(np.int64).max:
+        index = tuple(int(i) for i in np.unravel_index(int(array.argmax()), array.shape))
+        raise ValueError(f"{key}{list(index)} is {int(array.max())}, beyond int64")
+    return torch.from_numpy(array.astype(np.int64, copy=False))
