@@ -8,6 +8,7 @@ import torch
 from conftest import to_tabular
 from oracles import random_dense_mdp
 
+from torch_irl import TabularMDP
 from torch_irl.metrics import epic_distance
 
 
@@ -194,6 +195,29 @@ def test_values_at_terminal_states_and_disallowed_actions_do_not_count():
     other[mdp.terminal] = 100.0
     other[~mdp.allowed & ~mdp.terminal[:, None]] = float("-inf")
     assert float(epic_distance(mdp, r, other)) <= 1e-12
+
+
+def test_an_offset_or_a_value_no_transition_reads_does_not_make_a_reward_constant():
+    # The test for a constant compared the canonical reward's spread with the largest value
+    # of the reward, offset and unread states included: r + 1e10 (which float64 holds to
+    # 1e-6) and a value of 1e10 at a state the coverage neither weighs nor enters were
+    # taken as constants, at distance 1/2 from r.
+    swap = torch.tensor([[[0], [1]], [[1], [0]], [[2], [2]]])
+    mdp = TabularMDP(
+        swap,
+        torch.ones(3, 2, 1, dtype=torch.float64),
+        torch.tensor([0.5, 0.5, 0.0], dtype=torch.float64),
+        discount=0.9,
+    )
+    r = torch.tensor([0.0, 1.0, 0.5], dtype=torch.float64)
+    for offset in (1e10, 2e10):
+        assert float(epic_distance(mdp, r + offset, r)) <= 1e-12
+    unread = torch.tensor([0.0, 1.0, 1e10], dtype=torch.float64)
+    coverage = torch.tensor([1.0, 1.0, 0.0], dtype=torch.float64)
+    assert float(epic_distance(mdp, unread, r, coverage=coverage)) <= 1e-12
+    # (a constant is still one: 1/2 from r, as test_a_constant_reward_sits_at_one_half says)
+    flat = torch.full((3,), 1e10, dtype=torch.float64)
+    assert float(epic_distance(mdp, flat, r)) == pytest.approx(0.5)
 
 
 def test_errors_name_the_argument():

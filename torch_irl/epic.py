@@ -178,8 +178,20 @@ def _direction(
     mdp: TabularMDP, table: torch.Tensor, look: torch.Tensor, q: torch.Tensor, W: torch.Tensor
 ) -> torch.Tensor:
     """The canonical reward on the table, centred and scaled to unit norm under W
-    (0 for a reward equivalent to a constant)."""
+    (0 for a reward equivalent to a constant).
+
+    The canonical reward does not change when the table and the look-ahead shift by one
+    constant, so both are first taken relative to the table's mean under W: the test for a
+    constant then compares the spread with the reward's own variation, not with an offset
+    (r + 1e10 was taken as a constant), over the values the coverage reads (the transitions
+    it weighs, and the states they leave and enter; a value at a state it never reads set
+    the scale too)."""
     g = mdp.discount
+    offset = (W * torch.where(W > 0, table, torch.zeros_like(table))).sum((-1, -2, -3)) / W.sum()
+    table = table - offset[..., None, None, None]
+    look = look - offset[..., None]
+    read = q > 0
+    read[mdp.next_state[W > 0]] = True
     mean_look = (look * q).sum(-1)
     canon = table + g * look[..., mdp.next_state] - look[..., :, None, None]
     canon = canon - g * mean_look[..., None, None, None]
@@ -187,7 +199,7 @@ def _direction(
     centred = canon - (W * canon).sum((-1, -2, -3))[..., None, None, None]
     spread = (W * centred**2).sum((-1, -2, -3)).sqrt()
     live = torch.where(W > 0, table, torch.zeros_like(table)).abs().amax((-1, -2, -3))
-    scale = torch.maximum(live, look.abs().amax(-1))
+    scale = torch.maximum(live, torch.where(read, look, torch.zeros_like(look)).abs().amax(-1))
     constant = spread <= _ZERO_SPREAD * scale
     unit = centred / torch.where(constant, 1.0, spread)[..., None, None, None]
     return torch.where(constant[..., None, None, None], torch.zeros_like(unit), unit)
