@@ -217,6 +217,10 @@ def test_resume_errors(tmp_path, capsys):
     config = ROOT / "configs" / "gridworld_maxent.yaml"
     assert train_main([str(config), "--run-dir", str(run)]) == 2
     assert "exists and is not empty" in capsys.readouterr().err
+    afile = tmp_path / "afile"  # (was said to exist and not be empty, to be resumed)
+    afile.write_text("x")
+    assert train_main([str(config), "--run-dir", str(afile)]) == 2
+    assert f"run directory {afile} is a file, not a directory" in capsys.readouterr().err
 
 
 def _events(run: Path):

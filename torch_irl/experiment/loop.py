@@ -158,7 +158,11 @@ def run(
     if run_dir is None:
         run_dir = create_unique(default_run_dir(config))
     else:
-        if run_dir.exists() and not (run_dir.is_dir() and is_empty(run_dir)):
+        if run_dir.exists() and not run_dir.is_dir():
+            raise RunDirectoryError(
+                f"run directory {run_dir} is a file, not a directory; give another --run-dir"
+            )
+        if run_dir.exists() and not is_empty(run_dir):
             raise _not_empty(run_dir)
         try:
             run_dir.mkdir(parents=True, exist_ok=True)
