@@ -180,7 +180,8 @@ def test_expert_initialisation_and_its_errors():
 def test_no_logged_step_is_without_episodes():
     # One-step episodes on 8 lanes, 3 episodes a step: one batched step completes 8, and
     # the two steps after it had none to report (their means were NaN; 40 of 66 steps).
-    # A start distribution with a terminal state does it on one lane.
+    # A start distribution with a terminal state does it on one lane. Each step now takes
+    # every episode its batched steps complete; the run resumes from any step exactly.
     P = np.zeros((2, 2, 2))
     P[0, 0, 1] = P[0, 1, 0] = 1.0
     P[1, :, 1] = 1.0
@@ -200,23 +201,31 @@ def test_no_logged_step_is_without_episodes():
             n_parallel=lanes,
             episodes_per_step=per_step,
         )
+
+        def make(config=config, mdp=mdp, logged=None):
+            return QLearning(
+                mdp,
+                reward,
+                config=config,
+                generator=torch.Generator().manual_seed(0),
+                logger=None if logged is None else lambda n, x, into=logged: into.append((n, x)),
+            )
+
         logged: list[tuple[int, dict[str, float]]] = []
-        trainer = QLearning(
-            mdp,
-            reward,
-            config=config,
-            generator=torch.Generator().manual_seed(0),
-            logger=lambda step, metrics, into=logged: into.append((step, metrics)),
-        )
-        result = trainer.fit()
+        result = make(logged=logged).fit()
         counts = [0] + [int(m["train/episodes"]) for _, m in logged]
         returns = result.episode_returns.tolist()
-        each = per_step or lanes
-        for (step, metrics), before, after in zip(logged, counts[:-1], counts[1:], strict=True):
-            # (step k ends once k·each episodes have; the last at ⌈200 / each⌉)
-            assert after > before and step == (-(-200 // each) if after == 200 else after // each)
+        for (_, metrics), before, after in zip(logged, counts[:-1], counts[1:], strict=True):
+            assert after - before >= min(per_step or lanes, 200 - before)
             assert metrics["train/episode_return"] == pytest.approx(np.mean(returns[before:after]))
-        assert counts[-1] == 200 and result.n_steps == trainer.total_steps
+        assert [k for k, _ in logged] == list(range(1, len(logged) + 1))
+        assert counts[-1] == 200 and result.n_steps == len(logged) <= make().total_steps
+        first = make()
+        first.fit(steps=5)
+        second = make()
+        second.load_state_dict(first.state_dict())
+        resumed = second.fit()
+        assert torch.equal(resumed.q_values, result.q_values) and resumed.n_steps == result.n_steps
 
 
 @pytest.mark.parametrize("cls", [SARSA, QLearning])

@@ -490,8 +490,7 @@ def _train_and_evaluate(current: _Run, logger: RunLogger) -> dict[str, Any]:
     trainer = setup.trainer
     every = max(1, log.checkpoint_every)
     # The chunks end at each multiple of checkpoint_every, histogram_every, image_every and
-    # evaluation.every, so that each is logged at its own steps (a trainer whose step
-    # counter moves by more than one, as the model-free ones can, crosses them instead).
+    # evaluation.every, so that each is logged at its own steps.
     cadences = [
         c for c in (every, log.histogram_every, log.image_every, setup.config.evaluation.every) if c
     ]

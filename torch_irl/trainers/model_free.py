@@ -340,7 +340,8 @@ class TemporalDifference(TrainingLoop[TDResult]):
     # ------------------------------------------------------------------------ loop
     @property
     def total_steps(self) -> int:
-        """Trainer steps in all: ⌈n_episodes / episodes_per_step⌉."""
+        """Trainer steps in all, at most: ⌈n_episodes / episodes_per_step⌉ (fewer where
+        batched steps complete more than a step's episodes)."""
         return -(-self.config.n_episodes // self._per_step)
 
     @property
@@ -350,20 +351,18 @@ class TemporalDifference(TrainingLoop[TDResult]):
 
     def _step(self) -> dict[str, float]:
         """Run lanes until ``episodes_per_step`` more episodes have completed; ``fit``
-        steps until every episode has run. Step k ends once k·``episodes_per_step``
-        episodes have completed; where one batched step completes more (many lanes ending
-        at once, or episodes that start in a terminal state), the steps whose episodes it
-        completed end with it, and the step counter moves past them (no step is left
-        without episodes)."""
+        steps until every episode has run. Where one batched step of the lanes completes
+        more (many lanes ending at once, or episodes that start in a terminal state), they
+        all belong to this step, and the next one waits for ``episodes_per_step`` more: no
+        step is left without episodes, and a run may take fewer steps than
+        ``total_steps``."""
         start = time.perf_counter()
         first, env_before = len(self.returns), self.env_steps
-        n_episodes, per_step = self.config.n_episodes, self._per_step
-        goal = min(n_episodes, max((self.step + 1) * per_step, first + 1))
+        goal = min(self.config.n_episodes, first + self._per_step)
         while len(self.returns) < goal:
             self._batched_step()
         seconds = time.perf_counter() - start
-        n = len(self.returns)
-        self.step = max(self.step + 1, self.total_steps if n >= n_episodes else n // per_step)
+        self.step += 1
         returns = self.returns[first:]
         return {
             "train/episode_return": float(np.mean(returns)),
