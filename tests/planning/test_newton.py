@@ -244,6 +244,27 @@ def test_a_shortest_path_whose_soft_values_are_unbounded_is_not_reported_converg
     assert not res.converged
 
 
+def test_a_shortest_path_float64_cannot_resolve_at_tol_is_not_reported_converged():
+    # A state that ends with probability p a decision: N = 1/p decisions, and a soft value
+    # of log(e^-1 + e^-2)/p. For (N − 1)·ε > tol a step falls to 0 (below the values' ulp)
+    # long before they are within tol: that zero step certified values 9e-5 off at p = 1e-12.
+    for p in (1e-9, 1e-12):
+        P = torch.zeros(2, 2, 2, dtype=torch.float64)
+        P[0, :, 0], P[0, :, 1], P[1, :, 1] = 1 - p, p, 1.0
+        mdp = TabularMDP.from_dense(
+            P,
+            torch.tensor([1.0, 0.0], dtype=torch.float64),
+            discount=1.0,
+            terminal=torch.tensor([False, True]),
+        )
+        reward = torch.tensor([[-1.0, -2.0], [0.0, 0.0]], dtype=torch.float64)
+        with pytest.warns(RuntimeWarning, match="stopped at float64's resolution"):
+            res = soft_value_iteration(mdp, reward, solver="newton")
+        assert not res.converged
+        exact = np.logaddexp(-1.0, -2.0) / p
+        assert abs(float(res.values[0]) - exact) <= 1e3 * np.finfo(np.float64).eps / p * abs(exact)
+
+
 # ---------------------------------------------------------------------- the backward pass
 def _loss(res, mdp, weights):
     """A loss touching V, Q (allowed entries) and log π."""

@@ -260,7 +260,7 @@ def _censored_increments(
     at_risk = d.flip(0).cumsum(0).flip(0) + (c.flip(0).cumsum(0).flip(0) - c)
     hazard = torch.where(at_risk > 0, d / at_risk.clamp(min=1), torch.zeros_like(d))
     hazard[-1] = 1.0  # the largest increment the model allows takes the mass left
-    survive = torch.cat([torch.ones(1, dtype=torch.float64), (1 - hazard[:-1]).cumprod(0)])
+    survive = torch.cat([d.new_ones(1), (1 - hazard[:-1]).cumprod(0)])
     unshared = (at_risk[:-1] == 0) & (survive[:-1] > 0)
     if bool(unshared.any()):
         j = int(unshared.nonzero()[0])
@@ -269,14 +269,17 @@ def _censored_increments(
             f"none is observed to be {j} or more: the data cannot share it among them"
         )
 
-    def increments(h: torch.Tensor) -> torch.Tensor:
-        alive = torch.cat([torch.ones(1, dtype=h.dtype), (1 - h[:-1]).cumprod(0)])
-        return h * alive
-
-    p = increments(hazard)
+    p = hazard * survive
     variance = hazard * (1 - hazard) / at_risk.clamp(min=1)
     variance[-1] = 0.0
-    grad = torch.autograd.functional.jacobian(increments, hazard)
+    # ∂p_j/∂h_j = Π_{i<j} (1 − h_i); ∂p_j/∂h_k = −h_j Π_{i<j, i≠k} (1 − h_i) for k < j.
+    n = d.numel()
+    grad = d.new_zeros(n, n)
+    for j in range(n):
+        grad[j, j] = survive[j]
+        for k in range(j):
+            others = torch.cat([1 - hazard[:k], 1 - hazard[k + 1 : j]])
+            grad[j, k] = -hazard[j] * others.prod()
     covariance = grad @ torch.diag(variance) @ grad.T
     std_errors = covariance.diagonal().clamp(min=0).sqrt()
     return p.to(dtype), std_errors.to(dtype)

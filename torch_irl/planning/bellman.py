@@ -200,10 +200,16 @@ class Stopping:
         """
         scale = max(1.0, size)
         self._deltas = [*self._deltas[-3:], delta]
-        if delta == 0:
+        known = rate if rate is not None and self.discount == 1 and rate < 1 else None
+        # A known rate can put the rounding of a step, ε·‖x‖, beyond the bound: a shortest
+        # path whose expected number of decisions N has (N − 1)·ε > tol, whose steps fall
+        # below the values' resolution (or to 0) long before the values are within tol.
+        # No step certifies it then; the steps count toward the stall below.
+        resolvable = known is None or known / (1 - known) * self.eps <= self.tol
+        if delta == 0 and resolvable:
             return self._set(True)
-        rho = rate if rate is not None and self.discount == 1 and rate < 1 else self._rate()
-        if rho is not None and rho / (1 - rho) * delta <= self.tol * scale:
+        rho = known if known is not None else self._rate()
+        if resolvable and rho is not None and rho / (1 - rho) * delta <= self.tol * scale:
             return self._set(True)
         # At the values' resolution the steps are rounding noise: they cannot shrink further.
         self._stalled = self._stalled + 1 if delta <= 8 * self.eps * scale else 0

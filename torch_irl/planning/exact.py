@@ -81,7 +81,8 @@ def value_iteration(
     True), optimal to ``tol``; where not, the sweeps go on. At γ = 1 the sweeps' rate is
     an estimate, which a slowly terminating state can fool: where they stop on such an MDP,
     the same rounds check them with the rate of each policy's expected numbers of decisions
-    (``_checked_shortest_path``), and the values they certify are returned. Sweeps that end
+    (``_checked_shortest_path``: the rate of each candidate policy, an estimate as
+    Newton's method's is), and the values that pass are returned. Sweeps that end
     at ``max_iters`` short of the rule warn.
 
     Args:

@@ -21,7 +21,8 @@ returning T(V_k) with its Q and policy, so that ``tol`` is the accuracy of the r
 whichever solver ran. For γ = 1 (a shortest path) ρ/(1 − ρ) is max_s N(s) − 1, with
 N = (I − P_π)⁻¹ 1 the expected number of decisions until termination under π, from the same
 factorisation: to first order T(V) − V* = −((I − P_π)⁻¹ − I)(T(V) − V), whose max norm is
-at most (max N − 1)·‖T(V) − V‖ (an estimate, as the sweeps' estimated rate is). At the
+at most (max N − 1)·‖T(V) − V‖ (an estimate, as the sweeps' estimated rate is); where
+(max N − 1)·ε > tol no step can meet it in float64, and none is taken as meeting it. At the
 dtype's resolution the rule may be out of reach (float32 at high γ): after
 ``NEWTON_PATIENCE`` steps there it stops with ``converged`` False and the sweeps' warning.
 
@@ -248,7 +249,7 @@ def _cpu64(t: torch.Tensor) -> np.ndarray:
 def _expected_decisions(system: PolicySystem, live: np.ndarray) -> float | None:
     """max_s N(s), N = (I − P_π)⁻¹ 1 the expected number of decisions until termination
     under π (a shortest path, γ = 1), from the factorisation; None where it cannot be
-    trusted: N not finite, below 1 at a live state (N = 1 + P_π N ≥ 1 there, so such a
+    trusted: N not finite, below 1/2 at a live state (N = 1 + P_π N ≥ 1 there, so such a
     solve is rounding noise), or so large that I − P_π is singular to float64's working
     precision (N·ε ≥ 1, where 1 − 1/N rounds to 1). That is a policy that practically never
     terminates, as the soft policy of a shortest path whose values are unbounded becomes

@@ -196,7 +196,10 @@ class _SoftFixedPoint(torch.autograd.Function):
                 # A shortest path's sweeps stop by an estimated rate, which a slowly
                 # terminating state can fool: Newton's method from their values checks
                 # the stop with the rate of the policy's expected numbers of decisions (one
-                # factorisation and one backup where it holds) and corrects it where not.
+                # factorisation and one backup where it holds) and corrects it where not;
+                # where float64 cannot resolve tol at that rate ((N − 1)·ε > tol) it says
+                # so (converged False, a warning). Its result replaces the sweeps' unless
+                # it failed.
                 sol = soft_newton(
                     mdp,
                     reward,
@@ -206,8 +209,14 @@ class _SoftFixedPoint(torch.autograd.Function):
                     values=v,
                     sweeps=0,
                 )
-                if sol.converged:
-                    done = sol.values, sol.q_values, sol.log_policy, n + sol.n_iters, True
+                if not sol.failed:
+                    done = (
+                        sol.values,
+                        sol.q_values,
+                        sol.log_policy,
+                        spent + n + sol.n_iters,
+                        sol.converged,
+                    )
                     ctx.system, ctx.dense, solver = sol.system, sol.dense, "newton"
                     info.update(newton_steps=sol.newton_steps)
         v, q, log_pi, n, converged = done
