@@ -522,7 +522,13 @@ def test_a_slow_state_hidden_behind_a_fast_one_does_not_stop_value_iteration_ear
         terminal=torch.tensor([False, False, True]),
     )
     exact = np.linalg.solve(np.eye(2) - P[:2, 0, :2].numpy(), reward[:2, 0].numpy())
-    res = value_iteration(mdp, reward)
+    # At the default tol = 1e-10 float64 cannot resolve N = 1e6 decisions ((N − 1)·ε =
+    # 2.2e-10): the values are the exact solve's, and the result says so.
+    with pytest.warns(RuntimeWarning, match="stopped at float64's resolution"):
+        uncertified = value_iteration(mdp, reward)
+    assert not uncertified.converged
+    np.testing.assert_allclose(as_numpy(uncertified.values)[:2], exact, rtol=1e-9, atol=0)
+    res = value_iteration(mdp, reward, tol=1e-9)
     assert res.converged
     np.testing.assert_allclose(as_numpy(res.values)[:2], exact, rtol=1e-9, atol=0)
 

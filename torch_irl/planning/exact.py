@@ -130,9 +130,15 @@ def value_iteration(
         v = v_new
         if stop:
             if rule.converged and mdp.discount == 1 and small:
-                certified = _checked_shortest_path(mdp, r, q, check_tol)
-                if certified is not None:
-                    v = certified
+                shortest = _checked_shortest_path(mdp, r, q, check_tol)
+                if shortest is not None:
+                    v, decisions = shortest
+                    eps = torch.finfo(torch.float64).eps
+                    if (decisions - 1) * eps > check_tol:
+                        # (the values are the exact solve's, but float64 cannot resolve tol at
+                        # this rate: the resolution's warning, as Stopping gives for Newton)
+                        scale = max(1.0, float(v.abs().max()))
+                        rule.warn_resolution(eps * scale, scale, 1 - 1 / decisions)
             break
         if check and n == next_check:
             next_check *= 2
@@ -191,14 +197,15 @@ def _checked_greedy(
 
 def _checked_shortest_path(
     mdp: TabularMDP, r: torch.Tensor, q: torch.Tensor, tol: float
-) -> torch.Tensor | None:
+) -> tuple[torch.Tensor, float] | None:
     """At γ = 1 the sweeps stop by a rate estimated from their last steps, which a state
     that terminates slowly hides behind faster ones (a step of 1e-11 a sweep for a million
     sweeps reads as converged): up to ``CHECK_ROUNDS`` rounds of policy iteration from the
     greedy policy of ``q``, each policy's values and expected numbers of decisions
     N = (I − P_π)⁻¹1 solved exactly; the first values whose backup moves them by δ with
     (max N − 1)·δ ≤ tol·max(1, ‖V‖) (the bound of ``Stopping`` at the policy's rate, as
-    Newton's method takes it), in the MDP's dtype, or None (the sweeps' values then stand:
+    Newton's method takes it), in the MDP's dtype, with that policy's max N, or None (the
+    sweeps' values then stand:
     an improper greedy policy, as ties on a cycle of zero reward can give, or a system that
     cannot be solved accurately)."""
     wide = _wide(mdp)
@@ -215,7 +222,7 @@ def _checked_shortest_path(
         v_next = hard_values(wide, q_pi)
         delta = float((v_next - v_pi).abs().max())
         if max(0.0, decisions - 1) * delta <= tol * max(1.0, float(v_next.abs().max())):
-            return v_next.to(mdp.dtype)
+            return v_next.to(mdp.dtype), decisions
         policy = greedy_policy(q_pi)
     return None
 
